@@ -1,0 +1,51 @@
+"""Full-weight adaptive RBF controller (Ge, Hang and Zhang 1999 style), CONTROL.md §7."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Controller
+
+__all__ = ["FullRBFController"]
+
+
+class FullRBFController(Controller):
+    """Baseline with m adaptive weights instead of one::
+
+        u  = Ŵᵀ h(α)
+        Ŵ' = -γ h(α) s - η Ŵ,      Ŵ(0) = 0
+
+    Parameters are those of :class:`~spa_mj.controllers.spa.SPAController`
+    except ``a`` (unused) and ``phi0`` (``Ŵ(0) = 0``).
+    """
+
+    name = "full_rbf"
+    n_adaptive = 0  # set per instance to m
+
+    def __init__(self, surface, layer, eps, gamma, eta):
+        super().__init__(surface)
+        self.layer = layer
+        self.eps = float(eps)
+        self.gamma = float(gamma)
+        self.eta = float(eta)
+        self.n_z = layer.m
+        self.n_adaptive = layer.m
+
+    def _s_h(self, t, x):
+        _, s, v, _ = self.surface.evaluate(t, x)
+        h = self.layer.h((x[0], x[1], x[2], x[3], s, s / self.eps, v))
+        return s, h
+
+    def evaluate(self, t, x, z):
+        s, h = self._s_h(t, x)
+        W = np.asarray(z, dtype=float)
+        u = float(W @ h)
+        return u, -self.gamma * s * h - self.eta * W
+
+    def hth(self, t, x, z):
+        h = self._s_h(t, x)[1]
+        return float(h @ h)
+
+    def diagnostics(self, t, x, z):
+        s, h = self._s_h(t, x)
+        return s, float(h @ h)

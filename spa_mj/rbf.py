@@ -1,0 +1,108 @@
+"""Gaussian RBF layer and its input-scaling presets (CONTROL.md §5, [11]–[14]).
+
+Pure math: NumPy only.
+
+The paper's network is 7-9-1 with centres ``A_j = [a_j, ..., a_j]`` (the same
+value in every input coordinate) and widths ``b_j``::
+
+    h_j(α) = exp(-‖α̃ - A_j‖² / (2 b_j²)),   α̃ = α ⊘ σ   (element-wise)
+
+Because every centre is a multiple of the all-ones vector,
+``‖α̃ - a_j 1‖² = Σα̃_i² - 2 a_j Σα̃_i + n a_j²``: the layer needs only the
+sum and the sum of squares of the scaled input, which is how :meth:`RBFLayer.h`
+evaluates it (``h_direct`` is the textbook form, kept for tests).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["N_INPUTS", "PAPER_CENTERS", "PAPER_WIDTH", "RBFLayer", "auto_input_scale"]
+
+#: Dimension of the network input α = [x1, x2, x3, x4, s, s/ε, v].
+N_INPUTS = 7
+#: The paper's centres a = 0.1 [-2, -1.5, ..., 2].
+PAPER_CENTERS = tuple(0.1 * v for v in (-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0))
+#: The paper's width b_j = 5.
+PAPER_WIDTH = 5.0
+
+
+def auto_input_scale(alpha0, width: float) -> np.ndarray:
+    """The *engaged* preset: ``σ_i = max(1, |α_i(0)| / b)`` (CONTROL.md §5).
+
+    Parameters
+    ----------
+    alpha0 : array_like, shape (7,)
+        The network input at the initial condition.
+    width : float
+        The Gaussian width ``b`` (the largest one if they differ).
+
+    Returns
+    -------
+    ndarray, shape (7,)
+        Scale factors, each >= 1, so that ``|α̃_i(0)| <= b``.
+    """
+    alpha0 = np.asarray(alpha0, dtype=float)
+    return np.maximum(1.0, np.abs(alpha0) / float(width))
+
+
+class RBFLayer:
+    """Gaussian hidden layer with scaled input.
+
+    Parameters
+    ----------
+    centers : sequence of m floats
+        ``a_j``: centre ``A_j = a_j [1, ..., 1]``.
+    widths : float or sequence of m floats
+        ``b_j`` > 0.
+    input_scale : sequence of 7 floats, optional
+        ``σ`` > 0 (default all ones: the paper's literal, unscaled input).
+    """
+
+    def __init__(self, centers, widths, input_scale=None):
+        self.centers = np.asarray(centers, dtype=float).reshape(-1)
+        m = self.centers.size
+        self.widths = np.broadcast_to(np.asarray(widths, dtype=float), (m,)).copy()
+        if np.any(self.widths <= 0):
+            raise ValueError("RBF widths must be > 0")
+        if input_scale is None:
+            input_scale = np.ones(N_INPUTS)
+        self.input_scale = np.asarray(input_scale, dtype=float).reshape(-1)
+        if self.input_scale.size != N_INPUTS or np.any(self.input_scale <= 0):
+            raise ValueError("input_scale must be 7 numbers > 0")
+        self._inv_scale = (1.0 / self.input_scale).tolist()
+        # exponent of h_j: -(S2 - 2 a_j S1 + n a_j^2) / (2 b_j^2)
+        self._k = -1.0 / (2.0 * self.widths**2)
+        self._lin = -2.0 * self.centers
+        self._const = N_INPUTS * self.centers**2
+
+    @property
+    def m(self) -> int:
+        """Number of hidden nodes."""
+        return int(self.centers.size)
+
+    def scaled(self, alpha) -> np.ndarray:
+        """Return ``α̃ = α ⊘ σ``."""
+        return np.asarray(alpha, dtype=float) / self.input_scale
+
+    def h(self, alpha) -> np.ndarray:
+        """Hidden-layer output ``h(α)``, shape (m,), each in (0, 1]."""
+        s1 = 0.0
+        s2 = 0.0
+        for a, w in zip(alpha, self._inv_scale):
+            q = a * w
+            s1 += q
+            s2 += q * q
+        return np.exp(self._k * (s2 + self._lin * s1 + self._const))
+
+    def h_direct(self, alpha) -> np.ndarray:
+        """``h(α)`` from the textbook formula (slow reference for tests)."""
+        at = self.scaled(alpha)
+        d2 = np.sum((at[None, :] - self.centers[:, None]) ** 2, axis=1)
+        return np.exp(-d2 / (2.0 * self.widths**2))
+
+    def hth(self, alpha) -> float:
+        """``hᵀh``, the only network quantity the SPA controller needs."""
+        h = self.h(alpha)
+        return float(h @ h)
+

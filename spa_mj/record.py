@@ -1,0 +1,138 @@
+"""The tape of one run on the uniform record grid (CONTROL.md §8, INTERFACES.md).
+
+Both engines produce a :class:`Record` through :func:`make_record`, which
+derives every signal (``xd``, ``e``, ``s``, ``hᵀh``, ``u``) from the recorded
+states with the same controller object, so that the tapes of the two engines
+are comparable entry by entry.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Record", "record_grid", "make_record"]
+
+
+@dataclass
+class Record:
+    """Recorded closed-loop signals, one row per grid time.
+
+    Attributes
+    ----------
+    t : ndarray (N,)
+        Grid times, s. A diverged run stops at the last finite grid point.
+    x : ndarray (N, 4)
+        ``[θ2, θ2', θ1, θ1']``.
+    z : ndarray (N, n_z)
+        Controller state.
+    u : ndarray (N,)
+        Applied torque, N m (the held value in sampled mode).
+    xd : ndarray (N, 5)
+        ``xd .. xd''''``.
+    e : ndarray (N,)
+        ``x1 - xd``, rad.
+    s : ndarray (N,)
+        Error function (nominal model).
+    hh : ndarray (N,)
+        ``hᵀh``; NaN for controllers without a network.
+    adaptive : ndarray (N, p)
+        The adaptive part of ``z`` (φ̂ for SPA, Ŵ for full_rbf, p = 0 otherwise).
+    engine, controller : str
+    t_final : float
+        The requested final time, s.
+    diverged : bool
+    diverged_at : float or None
+        Time of divergence, s.
+    reason : str or None
+        Why the run is declared diverged.
+    steps : int
+        Right-hand-side evaluations (analytic) or ``mj_step`` calls (MuJoCo).
+    wall_time_s : float
+    extra : dict
+        Engine-specific facts (e.g. MuJoCo warnings, the compiled model XML).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    xd: np.ndarray
+    e: np.ndarray
+    s: np.ndarray
+    hh: np.ndarray
+    adaptive: np.ndarray
+    engine: str
+    controller: str
+    t_final: float
+    diverged: bool = False
+    diverged_at: float | None = None
+    reason: str | None = None
+    steps: int = 0
+    wall_time_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def record_grid(t_final: float, record_dt: float) -> np.ndarray:
+    """Uniform grid ``0, dt, ..., t_final``, both ends included (``t_final`` exact)."""
+    n = int(round(t_final / record_dt))
+    t = np.arange(n + 1, dtype=float) * record_dt
+    t[-1] = t_final
+    return t
+
+
+def make_record(assembly, engine: str, t, X, Z, u=None, **status) -> Record:
+    """Build a :class:`Record` from states on the grid.
+
+    Parameters
+    ----------
+    assembly : Assembly
+    engine : str
+    t : array (N,)
+    X : array (N, 4)
+    Z : array (N, n_z)
+    u : array (N,), optional
+        The applied torque; computed as ``controller.u(t, x, z)`` when omitted
+        (continuous control), given by the engine in sampled mode.
+    **status
+        ``diverged``, ``diverged_at``, ``reason``, ``steps``, ``wall_time_s``, ``extra``.
+    """
+    ctrl = assembly.controller
+    t = np.asarray(t, dtype=float)
+    X = np.asarray(X, dtype=float).reshape(len(t), 4)
+    Z = np.asarray(Z, dtype=float).reshape(len(t), ctrl.n_z)
+    n = len(t)
+    xd = np.empty((n, 5))
+    s = np.empty(n)
+    hh = np.empty(n)
+    uu = np.empty(n) if u is None else np.asarray(u, dtype=float)
+    for i in range(n):
+        xd[i] = assembly.reference.derivatives(t[i])
+        s[i], hh[i] = ctrl.diagnostics(t[i], X[i], Z[i])
+        if u is None:
+            uu[i] = ctrl.u(t[i], X[i], Z[i])
+    return Record(
+        t=t,
+        x=X,
+        z=Z,
+        u=uu,
+        xd=xd,
+        e=X[:, 0] - xd[:, 0],
+        s=s,
+        hh=hh,
+        adaptive=Z[:, : ctrl.n_adaptive].copy(),
+        engine=engine,
+        controller=ctrl.name,
+        t_final=float(assembly.scenario.sim.t_final),
+        **status,
+    )
+
+
+def first_bad_index(X, bound: float) -> int | None:
+    """Index of the first row with a non-finite entry or ``|x_i| > bound``."""
+    X = np.asarray(X)
+    bad = ~np.all(np.isfinite(X), axis=1) | np.any(np.abs(np.nan_to_num(X, nan=math.inf)) > bound, axis=1)
+    idx = np.flatnonzero(bad)
+    return int(idx[0]) if idx.size else None
