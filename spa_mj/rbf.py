@@ -22,7 +22,7 @@ __all__ = ["N_INPUTS", "PAPER_CENTERS", "PAPER_WIDTH", "RBFLayer", "auto_input_s
 #: Dimension of the network input α = [x1, x2, x3, x4, s, s/ε, v].
 N_INPUTS = 7
 #: The paper's centres a = 0.1 [-2, -1.5, ..., 2].
-PAPER_CENTERS = tuple(0.1 * v for v in (-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0))
+PAPER_CENTERS = (-0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2)
 #: The paper's width b_j = 5.
 PAPER_WIDTH = 5.0
 
