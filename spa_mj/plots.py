@@ -1,0 +1,77 @@
+"""Figures in the paper's style (Figs. 3–6), headless (matplotlib Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_run"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_run(record, out_dir: str | Path, title: str | None = None) -> list[Path]:
+    """Write ``tracking.png`` (x1 with xd, and the error), ``control.png`` (u) and,
+    for adaptive controllers, ``adaptive.png`` (the adaptive state and hᵀh).
+
+    Returns the paths written.
+    """
+    plt = _pyplot()
+    out = Path(out_dir)
+    title = title or f"{record.controller} on {record.engine}"
+    if record.diverged:
+        title += f" (diverged at t = {record.diverged_at:.4g} s)"
+    t = record.t
+    paths = []
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    ax1.plot(t, record.xd[:, 0], "r-", lw=1.2, label="ideal position signal $x_d$")
+    ax1.plot(t, record.x[:, 0], "k--", lw=1.0, label="position tracking $x_1$")
+    ax1.set_ylabel("position (rad)")
+    ax1.legend(loc="upper right", fontsize=8)
+    ax1.set_title(title, fontsize=10)
+    ax2.plot(t, record.e, "b-", lw=1.0)
+    ax2.set_ylabel("tracking error $x_1 - x_d$ (rad)")
+    ax2.set_xlabel("time (s)")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(out / "tracking.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    ax.plot(t, record.u, "r-", lw=1.0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("control input $u = T_d$ (N m)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(out / "control.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    if record.adaptive.shape[1] > 0:
+        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        label = r"$\hat\varphi$" if record.adaptive.shape[1] == 1 else r"$\hat W_j$"
+        ax1.plot(t, record.adaptive, lw=1.0)
+        ax1.set_ylabel(f"adaptive state {label}")
+        ax1.set_title(title, fontsize=10)
+        ax1.grid(alpha=0.3)
+        hh = np.where(record.hh > 0, record.hh, np.nan)
+        ax2.semilogy(t, hh, "g-", lw=1.0)
+        ax2.set_ylabel(r"$h^\top h$")
+        ax2.set_xlabel("time (s)")
+        ax2.grid(alpha=0.3, which="both")
+        fig.tight_layout()
+        paths.append(out / "adaptive.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
