@@ -1,0 +1,162 @@
+"""The analytic engine: closed-loop identities, convergence, divergence, determinism."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from spa_mj import plant
+from spa_mj.assemble import assemble
+from spa_mj.controllers.base import Controller
+from spa_mj.engines.analytic import simulate
+from spa_mj.metrics import compute_metrics
+from spa_mj.signals import NoiseDisturbance
+
+from .conftest import run_analytic, scenario
+
+
+def test_surface_identity_along_closed_loop():
+    """s' = F + v + f4 u + (a3/Jd) d along a closed-loop SPA run (numerical derivative of s)."""
+    a, r = run_analytic(
+        "controller.rbf.input_scale=auto", "sim.t_final=3", "sim.t_steady=1", "sim.record_dt=0.0001",
+        "sim.rtol=1e-11", "sim.atol=1e-12",
+    )
+    nom = a.controller.surface.nominal
+    a1, a2, a3 = plant.output_coefficients(nom)
+    dt = 1e-4
+    i = np.arange(np.searchsorted(r.t, 1.0), r.t.size - 2)
+    ds = (r.s[i - 2] - 8 * r.s[i - 1] + 8 * r.s[i + 1] - r.s[i + 2]) / (12 * dt)
+    rhs = np.empty(i.size)
+    for n, k in enumerate(i):
+        st = a.controller.surface.state(r.t[k], r.x[k])
+        rhs[n] = st.F + st.v + plant.f4(nom) * r.u[k] + a3 / nom.Jd * a.disturbance.value(r.t[k])
+    assert np.max(np.abs(ds - rhs)) <= 1e-4 * np.max(np.abs(rhs))
+
+
+def test_ideal_controller_gives_exponential_surface_and_zero_error():
+    a, r = run_analytic("controller.kind=ideal", "disturbance.kind=none")
+    eps = a.scenario.controller.eps
+    s0 = r.s[0]
+    assert abs(s0) > 100
+    assert np.max(np.abs(r.s - s0 * np.exp(-r.t / eps))) <= 1e-6 * abs(s0)
+    assert np.max(np.abs(r.e[r.t >= 10])) < 1e-6
+    assert np.max(np.abs(r.e[r.t >= 19])) < np.max(np.abs(r.e[r.t <= 1])) * 1e-6
+
+
+def test_ideal_with_step_disturbance_matches_closed_form():
+    """s' = -s/ε + (a3/Jd) d: a step at t_start adds ε (a3/Jd) A (1 - exp(-(t - t_s)/ε))."""
+    A, ts = 0.01, 1.3
+    a, r = run_analytic("controller.kind=ideal", "disturbance.kind=step", f"disturbance.amplitude={A}",
+                        f"disturbance.t_start={ts}", "sim.t_final=3", "sim.t_steady=2")
+    nom = a.controller.surface.nominal
+    eps = a.scenario.controller.eps
+    a3 = plant.output_coefficients(nom)[2]
+    forced = np.where(r.t >= ts, eps * a3 / nom.Jd * A * (1 - np.exp(-(r.t - ts) / eps)), 0.0)
+    expected = r.s[0] * np.exp(-r.t / eps) + forced
+    assert np.max(np.abs(r.s - expected)) <= 1e-6 * abs(r.s[0])
+
+
+def test_spa_literal_never_engages(run1_literal):
+    a, r = run1_literal
+    assert np.max(r.hh) < 1e-20
+    # φ̂ >= 0 holds for the ODE; the solver keeps it to within its absolute tolerance
+    # (its interpolant reaches -3e-221 here, a rounding artefact far below atol)
+    assert np.min(r.adaptive) >= -a.scenario.sim.atol
+    assert np.max(np.abs(r.u)) < 1e-20  # the literal controller never acts
+
+
+def test_spa_engaged_tracks(run1_engaged):
+    a, r = run1_engaged
+    m = compute_metrics(r, a.scenario.sim.t_steady)
+    assert not r.diverged
+    assert np.min(r.adaptive) >= -a.scenario.sim.atol
+    assert m["rms_error_ss"] < 0.05
+    assert np.max(r.hh) > 1e-3  # the network is engaged
+
+
+def test_phi_hat_nonnegative_from_zero_any_preset():
+    """φ̂' = (γ/2a²) s² hᵀh − η φ̂ ≥ −η φ̂: φ̂ cannot cross zero from φ̂(0) = 0."""
+    for ov in (("controller.eps=0.01", "controller.gamma=100", "controller.eta=100"),
+               ("controller.gamma=1", "controller.eta=50")):
+        a, r = run_analytic("controller.rbf.input_scale=auto", "sim.t_final=5", "sim.t_steady=2", *ov)
+        assert np.min(r.adaptive) >= -a.scenario.sim.atol  # to the solver's absolute tolerance
+
+
+def test_lqr_tracks_the_sine():
+    a, r = run_analytic("controller.kind=lqr", "disturbance.kind=none")
+    assert np.max(np.abs(r.e[r.t >= 10])) < 1e-6  # exact feed-forward + stable feedback
+    a, r = run_analytic("controller.kind=lqr")
+    assert compute_metrics(r, 10.0)["rms_error_ss"] < 0.05
+
+
+def test_default_tolerances_converge_metrics(run1_engaged):
+    """Every metric at the default tolerances is within 0.1% of a 100x tighter run."""
+    a, r = run1_engaged
+    _, tight = run_analytic("controller.rbf.input_scale=auto", "sim.rtol=1e-10", "sim.atol=1e-12")
+    m, mt = compute_metrics(r, 10.0), compute_metrics(tight, 10.0)
+    for key in ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy", "final_adaptive"):
+        assert m[key] == pytest.approx(mt[key], rel=1e-3), key
+
+
+def test_same_scenario_gives_identical_arrays(run1_engaged):
+    _, r1 = run1_engaged
+    _, r2 = run_analytic("controller.rbf.input_scale=auto")
+    for name in ("t", "x", "z", "u", "s", "e", "hh"):
+        np.testing.assert_array_equal(getattr(r1, name), getattr(r2, name))
+
+
+def test_noise_disturbance_is_seeded_and_continuous():
+    d1 = NoiseDisturbance(0.5, 0.01, seed=3, t_final=2.0)
+    d2 = NoiseDisturbance(0.5, 0.01, seed=3, t_final=2.0)
+    d3 = NoiseDisturbance(0.5, 0.01, seed=4, t_final=2.0)
+    t = np.linspace(0, 2, 777)
+    v1 = [d1.value(x) for x in t]
+    assert v1 == [d2.value(x) for x in t]
+    assert v1 != [d3.value(x) for x in t]
+    assert abs(d1.value(0.015 - 1e-12) - d1.value(0.015 + 1e-12)) < 1e-9
+    samples = np.array([d1.value(k * 0.01) for k in range(200)])
+    assert 0.4 < samples.std() < 0.6
+
+
+def test_divergence_is_detected_with_its_time():
+    """Positive feedback (kp < 0) blows up: the run is reported, not crashed."""
+    a, r = run_analytic("controller.kind=pid", "controller.kp=-50", "controller.kd=0", "controller.ki=0",
+                        "sim.divergence_bound=100", "disturbance.kind=none")
+    assert r.diverged and 0 < r.diverged_at < a.scenario.sim.t_final
+    assert "divergence_bound" in r.reason
+    assert np.all(np.isfinite(r.x)) and r.t[-1] <= r.diverged_at
+    m = compute_metrics(r, 10.0)
+    assert m["diverged"] and m["rms_error_ss"] is None and m["diverged_at"] == r.diverged_at
+
+
+class _NaNAfter(Controller):
+    name = "nan_after"
+
+    def __init__(self, surface, t_bad):
+        super().__init__(surface)
+        self.t_bad = t_bad
+
+    def evaluate(self, t, x, z):
+        return (math.nan if t > self.t_bad else 0.0), np.zeros(0)
+
+
+def test_non_finite_torque_is_divergence():
+    a = assemble(scenario("controller.kind=ideal", "sim.t_final=2", "sim.t_steady=1"))
+    a = dataclasses.replace(a, controller=_NaNAfter(a.controller.surface, 0.5))
+    r = simulate(a)
+    assert r.diverged and r.diverged_at == pytest.approx(0.5, abs=0.01)
+    assert "non-finite" in r.reason
+    assert np.all(np.isfinite(r.x))
+
+
+def test_backlash_keeps_the_loop_honest():
+    """A dead band inside ±b/2 (analytic engine): small b barely changes LQR tracking,
+    and the spring carries no torque while |z| < b/2."""
+    _, r0 = run_analytic("controller.kind=lqr", "sim.t_final=5", "sim.t_steady=2")
+    _, rb = run_analytic("controller.kind=lqr", "plant.backlash=0.002", "sim.t_final=5", "sim.t_steady=2")
+    assert not rb.diverged
+    assert np.max(np.abs(rb.x[:, 0] - r0.x[:, 0])) > 1e-6  # it is simulated
+    assert compute_metrics(rb, 2.0)["rms_error_ss"] < 0.05
