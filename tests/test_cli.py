@@ -1,0 +1,177 @@
+"""Scenario validation, ``spa-mj simulate`` and the results folder (INTERFACES.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+from spa_mj import cli, results
+from spa_mj.scenario import load_scenario, to_toml
+
+BAD = [
+    # (file body, key the message must name, a word it must contain)
+    ("[plant]\nfoo = 1\n", "plant.foo", "unknown key"),
+    ("[bogus]\nx = 1\n", "bogus", "unknown section"),
+    ('[plant]\nJd = "heavy"\n', "plant.Jd", "number"),
+    ("[plant]\nJd = 0.0\n", "plant.Jd", "> 0"),
+    ("[plant]\nk = -8.45\n", "plant.k", "> 0"),
+    ("[nominal]\nJl = 0\n", "nominal.Jl", "> 0"),
+    ("[plant]\nbacklash = -0.1\n", "plant.backlash", ">= 0"),
+    ("[controller]\neps = 0\n", "controller.eps", "> 0"),
+    ("[controller]\ngamma = -1\n", "controller.gamma", "> 0"),
+    ("[controller]\neta = 0\n", "controller.eta", "> 0"),
+    ("[controller]\nc = [27, 1, 1]\n", "controller.c", "c3*c2 > c1"),
+    ("[controller]\nc = [-27, 27, 9]\n", "controller.c", "c1 > 0"),
+    ("[controller]\nc = [27, 27]\n", "controller.c", "3 entries"),
+    ("[sim]\nx0 = [0.5, 0, 0]\n", "sim.x0", "4 entries"),
+    ("[controller.rbf]\ninput_scale = [1, 1, 1]\n", "controller.rbf.input_scale", "7"),
+    ('[controller]\nkind = "mpc"\n', "controller.kind", "one of"),
+    ('[disturbance]\nkind = "gust"\n', "disturbance.kind", "one of"),
+    ('[sim]\nengine = "bullet"\n', "sim.engine", "one of"),
+    ("[sim]\nt_final = 5\nt_steady = 6\n", "sim.t_steady", "< sim.t_final"),
+    ("[sim]\nrecord_dt = 0.0007\n", "sim.record_dt", "whole"),
+    ("[plant]\ndrive_friction = 0.1\n", "plant.drive_friction", "mujoco"),
+    ("[controller]\nc = 27\n", "controller.c", "list"),
+    ("[disturbance]\nseed = 1.5\n", "disturbance.seed", "integer"),
+    ("[plant\nJd = 1\n", "", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("body,key,word", BAD)
+def test_bad_input_exits_2_naming_the_key(tmp_path, capsys, body, key, word):
+    f = tmp_path / "bad.toml"
+    f.write_text(body)
+    out = tmp_path / "res"
+    rc = cli.main(["simulate", str(f), "--out", str(out), "--no-plots"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert str(f) in lines[0] and key in lines[0] and word in lines[0], lines[0]
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [f]  # nothing half-written beside it either
+
+
+@pytest.mark.parametrize("args,word", [
+    (["--set", "sim.nope=1"], "sim.nope"),
+    (["--set", "controller.c=[27,1,1]"], "c3*c2 > c1"),
+    (["--set", "controller.gamma=0"], "controller.gamma"),
+    (["--set", "novalue"], "KEY=VALUE"),
+])
+def test_bad_override_exits_2(tmp_path, capsys, args, word):
+    out = tmp_path / "res"
+    rc = cli.main(["simulate", *args, "--out", str(out), "--no-plots"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and word in err[0]
+    assert not out.exists()
+
+
+def test_missing_file_exits_2(tmp_path, capsys):
+    rc = cli.main(["simulate", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "nope.toml" in err and "no such" in err
+
+
+def test_subprocess_no_traceback(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[controller]\nc = [27, 1, 1]\n")
+    p = subprocess.run([sys.executable, "-m", "spa_mj.cli", "simulate", str(f), "--out", str(tmp_path / "r")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert "controller.c" in p.stderr and str(f) in p.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_override_sets_any_key_and_resolved_scenario_round_trips(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[plant]\nk = 9.0\n[controller.rbf]\ninput_scale = "auto"\n')
+    sc = load_scenario(f, ["sim.t_final=2", "sim.t_steady=1", "controller.rbf.width=[5,5,5,5,5,5,5,5,4]",
+                           "sim.engine=analytic", "disturbance.on=load"])
+    assert sc.sim.t_final == 2.0 and sc.plant.k == 9.0 and sc.nominal.k == 9.0  # nominal defaults to plant
+    assert sc.controller.rbf.width[-1] == 4.0 and sc.disturbance.on == "load"
+    again = tmp_path / "again.toml"
+    again.write_text(to_toml(sc))
+    sc2 = load_scenario(again)
+    assert sc2.replace(source=sc.source) == sc
+
+
+def test_nominal_is_separate_from_plant():
+    sc = load_scenario(None, ["plant.Jl=0.5", "nominal.k=9"])
+    assert sc.plant.Jl == 0.5 and sc.nominal.Jl == 0.5
+    assert sc.nominal.k == 9 and sc.plant.k == 8.45
+
+
+def test_simulate_writes_a_complete_results_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = cli.main(["simulate", "--set", "controller.rbf.input_scale=auto", "--set", "sim.t_final=2",
+                   "--set", "sim.t_steady=1", "--out", str(out)])
+    assert rc == 0
+    assert "rms e" in capsys.readouterr().out
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["adaptive.png", "control.png", "metrics.json", "scenario.toml", "tracking.png", "trajectory.npz"]
+    doc = json.loads((out / "metrics.json").read_text())
+    for key in ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy", "final_adaptive",
+                "diverged", "diverged_at", "engine", "controller", "wall_time_s", "steps", "versions"):
+        assert key in doc
+    assert set(doc["versions"]) >= {"spa_mj", "python", "numpy", "scipy", "mujoco", "python-control"}
+    tr = np.load(out / "trajectory.npz")
+    n = tr["t"].size
+    assert n == 2001 and tr["t"][0] == 0.0 and tr["t"][-1] == 2.0
+    assert tr["x"].shape == (n, 4) and tr["xd"].shape == (n, 5) and tr["adaptive"].shape == (n, 1)
+    for k in ("u", "s", "e", "hh"):
+        assert tr[k].shape == (n,)
+    np.testing.assert_allclose(tr["xd"][:, 0], np.sin(tr["t"]), atol=1e-15)
+    np.testing.assert_array_equal(tr["e"], tr["x"][:, 0] - tr["xd"][:, 0])
+    # the resolved scenario reproduces the run exactly
+    out2 = tmp_path / "again"
+    assert cli.main(["simulate", str(out / "scenario.toml"), "--out", str(out2), "--no-plots"]) == 0
+    doc2 = json.loads((out2 / "metrics.json").read_text())
+    for key in ("rms_error_ss", "iae", "max_abs_u", "control_energy", "final_adaptive"):
+        assert doc2[key] == doc[key]
+    assert tomllib.loads((out / "scenario.toml").read_text())["sim"]["t_final"] == 2.0
+
+
+def test_results_without_network_have_nan_hh_and_no_adaptive(tmp_path):
+    out = tmp_path / "lqr"
+    assert cli.main(["simulate", "--set", "controller.kind=lqr", "--set", "sim.t_final=1", "--set",
+                     "sim.t_steady=0.5", "--out", str(out), "--no-plots"]) == 0
+    tr = np.load(out / "trajectory.npz")
+    assert tr["adaptive"].shape == (tr["t"].size, 0) and np.all(np.isnan(tr["hh"]))
+    assert json.loads((out / "metrics.json").read_text())["final_adaptive"] is None
+
+
+def test_failed_write_leaves_nothing_and_keeps_old_folder(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    args = ["simulate", "--set", "sim.t_final=0.5", "--set", "sim.t_steady=0.2", "--out", str(out)]
+    assert cli.main(args + ["--no-plots"]) == 0
+    before = (out / "metrics.json").read_text()
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr("spa_mj.plots.plot_run", boom)
+    with pytest.raises(RuntimeError):
+        cli.main(args)
+    assert (out / "metrics.json").read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_diverged_simulate_exits_1_and_reports(tmp_path, capsys):
+    out = tmp_path / "div"
+    rc = cli.main(["simulate", "--set", "controller.kind=pid", "--set", "controller.kp=-50", "--set",
+                   "sim.divergence_bound=100", "--set", "disturbance.kind=none", "--out", str(out), "--no-plots"])
+    assert rc == 1
+    assert "DIVERGED at t =" in capsys.readouterr().out
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["diverged"] is True and doc["diverged_at"] > 0
+
+
+def test_versions_are_strings():
+    v = results.versions()
+    assert all(isinstance(x, str) and x for x in v.values())
