@@ -40,6 +40,11 @@ def _parser() -> argparse.ArgumentParser:
     lin.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     lin.add_argument("--json", action="store_true", help="print only the JSON document on stdout")
     lin.add_argument("--out", help="folder for linearize.json and the Bode figure")
+    rep = sub.add_parser("reproduce", help="reproduce the paper's simulation section and report its claims")
+    rep.add_argument("--engine", choices=("analytic", "mujoco"), default="analytic")
+    rep.add_argument("--quick", action="store_true", help="5 s runs instead of the paper's 20 s")
+    rep.add_argument("--out", default="results/reproduce", help="study folder (default: results/reproduce)")
+    rep.add_argument("--no-plots", action="store_true")
     return p
 
 
@@ -97,7 +102,15 @@ def cmd_linearize(args) -> int:
     return linearize.main(sc, as_json=args.json, out=Path(args.out) if args.out else None)
 
 
-COMMANDS = {"simulate": cmd_simulate, "linearize": cmd_linearize}
+def cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots)
+    print(f"report     {Path(args.out) / 'report.md'}")
+    return 1 if any(r["diverged"] for r in rows) else 0
+
+
+COMMANDS = {"simulate": cmd_simulate, "linearize": cmd_linearize, "reproduce": cmd_reproduce}
 
 
 def main(argv: list[str] | None = None) -> int:

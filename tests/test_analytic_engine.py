@@ -160,3 +160,17 @@ def test_backlash_keeps_the_loop_honest():
     assert not rb.diverged
     assert np.max(np.abs(rb.x[:, 0] - r0.x[:, 0])) > 1e-6  # it is simulated
     assert compute_metrics(rb, 2.0)["rms_error_ss"] < 0.05
+
+
+def test_eps_cancels_under_the_engaged_preset():
+    """With σ from α(0), the scaled input s/(ε σ6) = s b/|s(0)| does not depend on ε, and ε
+    enters SPA only through α (CONTROL.md §6): two ε give the same run."""
+    _, ra = run_analytic("controller.rbf.input_scale=auto", "controller.eps=0.1", "sim.t_final=3", "sim.t_steady=1")
+    _, rb = run_analytic("controller.rbf.input_scale=auto", "controller.eps=0.01", "sim.t_final=3", "sim.t_steady=1")
+    np.testing.assert_allclose(ra.x, rb.x, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(ra.adaptive, rb.adaptive, rtol=1e-6, atol=1e-9)
+    # under a fixed scaling, ε does change the run
+    scale = "controller.rbf.input_scale=[1,1,1,1,23.4,234,500]"
+    _, rc = run_analytic(scale, "controller.eps=0.1", "sim.t_final=3", "sim.t_steady=1")
+    _, rd = run_analytic(scale, "controller.eps=0.01", "sim.t_final=3", "sim.t_steady=1")
+    assert np.max(np.abs(rc.x[:, 0] - rd.x[:, 0])) > 1e-4
