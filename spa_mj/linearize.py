@@ -71,6 +71,7 @@ __all__ = [
     "hurwitz_check",
     "classify_poles",
     "dc_behaviour",
+    "transfer_zeros",
     "match_poles",
     "analytic_system",
     "python_control_system",
@@ -681,14 +682,17 @@ def caveats(scenario) -> list[str]:
             f"backlash = {pl.backlash:g} rad: at z = 0 the spring sits inside the dead band, so the "
             "python_control and mujoco linearizations there have no spring coupling (k -> 0: two free "
             "inertias); the analytic route is the backlash-free closed form. Neither is the plant's "
-            "behaviour outside the band (|z| > b/2), where the slope is k again."
+            "behaviour outside the band (|z| > b/2), where the slope is k again. The transitionFD "
+            "comparison and the ideal closed loop at x = 0 (no input path to theta2 there) are "
+            "likewise the in-band, uncoupled linearization, not the Hurwitz design."
         )
     if pl.drive_friction > 0 or pl.load_friction > 0:
         out.append(
             f"Coulomb friction (drive {pl.drive_friction:g} N m, load {pl.load_friction:g} N m): at rest "
             "the mujoco finite differences see the stick regime (the friction constraint holds the shaft, "
             "softened by solref/solimp), not the sliding plant; the analytic and python_control routes "
-            "have no friction model."
+            "(and the ideal closed loop) have no friction model, so their mismatch with mujoco is the "
+            "friction constraint, not an error."
         )
     if scenario.nominal != pl.params:
         out.append(
@@ -701,8 +705,33 @@ def caveats(scenario) -> list[str]:
 # -------------------------------------------------------------------- report
 
 
+def transfer_zeros(sys_, tol: float = 1e-12) -> tuple[list[complex], bool]:
+    """Finite transmission zeros of SISO ``y/u`` and whether ``y/u`` is identically 0.
+
+    ``y/u ≡ 0`` (all Markov parameters ``C Aᵏ B``, k < n, and ``D`` zero to ``tol``
+    relative) happens when the dead band removes the coupling: then zeros are
+    meaningless and an empty list is returned with ``True``.
+    """
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys_.A, sys_.B, sys_.C, sys_.D))
+    n = A.shape[0]
+    an = max(1.0, float(np.max(np.abs(A))))
+    scale = max(float(np.max(np.abs(B))), 1e-300) * max(float(np.max(np.abs(C))), 1e-300)
+    mk, Ak = [float(np.max(np.abs(D)))], np.eye(n)
+    ok = mk[0] <= tol * scale
+    for k in range(n):
+        if abs((C @ Ak @ B)[0, 0]) > tol * scale * an**k:
+            ok = False
+            break
+        Ak = Ak @ A
+    if ok:
+        return [], True
+    z = np.atleast_1d(sys_.zeros())
+    return [complex(v) for v in z if np.isfinite(v)], False
+
+
 def _route_entry(sys_, ref, method: str) -> dict:
     poles = sys_.poles()
+    zeros, null = transfer_zeros(sys_)
     entry = {
         "method": method,
         "A": _mat(sys_.A),
@@ -711,7 +740,8 @@ def _route_entry(sys_, ref, method: str) -> dict:
         "D": _mat(sys_.D),
         "poles": _pairs(poles),
         "pole_classes": classify_poles(poles),
-        "zeros": _pairs(sys_.zeros()),
+        "zeros": _pairs(zeros) if zeros else [],
+        "transfer_identically_zero": null,
         "dc": dc_behaviour(sys_),
     }
     if ref is not None:
@@ -841,8 +871,15 @@ def format_report(doc: dict) -> str:
     row("torsional pair", lambda e: (_fmt_c(e["pole_classes"]["torsional"][0]["pole"]) if e["pole_classes"]["torsional"] else "-"))
     row("  wn (rad/s)", lambda e: tors(e, "wn"))
     row("  zeta", lambda e: tors(e, "zeta"))
-    row("zeros of y/u", lambda e: ", ".join(_fmt_c(z) for z in e["zeros"]) or "none")
-    row("y/u ~ K/s, K", lambda e: f"{e['dc']['velocity_gain']:.6g}" if e["dc"]["velocity_gain"] is not None else str(e["dc"]["static_gain"]))
+    def dc(e):
+        if e["transfer_identically_zero"]:
+            return "y/u = 0 (uncoupled)"
+        if e["dc"]["velocity_gain"] is not None:
+            return f"{e['dc']['velocity_gain']:.6g}"
+        return f"{e['dc']['integrators']} integrators" if e["dc"]["integrators"] else f"static {e['dc']['static_gain']:.6g}"
+
+    row("zeros of y/u", lambda e: "-" if e["transfer_identically_zero"] else (", ".join(_fmt_c(z) for z in e["zeros"]) or "none"))
+    row("y/u ~ K/s, K", dc)
     row("max rel error", lambda e: f"{e['max_rel_error']:.2e}" if "max_rel_error" in e else "(reference)")
     for r in routes:
         if "error" in doc["routes"][r]:
@@ -909,7 +946,9 @@ def bode_figure(systems: dict, path: Path, title: str = "") -> Path:
         r = control.frequency_response(sys_, omega)
         mag = np.asarray(r.magnitude).ravel()
         ph = np.unwrap(np.asarray(r.phase).ravel())
-        ax1.semilogx(omega, 20 * np.log10(mag), label=name, **styles.get(name, {}))
+        with np.errstate(divide="ignore"):
+            db = 20 * np.log10(mag)  # y/u ≡ 0 (dead band) gives -inf: not drawn
+        ax1.semilogx(omega, db, label=name, **styles.get(name, {}))
         ax2.semilogx(omega, np.degrees(ph), label=name, **styles.get(name, {}))
     ax1.set_ylabel("|θ2/Td| (dB, rad per N m)")
     ax2.set_ylabel("phase (deg)")
