@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true", help="5 s runs instead of the paper's 20 s")
     rep.add_argument("--out", default="results/reproduce", help="study folder (default: results/reproduce)")
     rep.add_argument("--no-plots", action="store_true")
+
+    ben = sub.add_parser("bench", help="measure the performance ratios (controller, analytic, MuJoCo)")
+    ben.add_argument("--quick", action="store_true", help="shorter measurements")
     return p
 
 
@@ -110,7 +113,18 @@ def cmd_reproduce(args) -> int:
     return 1 if any(r["diverged"] for r in rows) else 0
 
 
-COMMANDS = {"simulate": cmd_simulate, "linearize": cmd_linearize, "reproduce": cmd_reproduce}
+def cmd_bench(args) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(quick=args.quick)
+
+
+COMMANDS = {
+    "simulate": cmd_simulate,
+    "linearize": cmd_linearize,
+    "reproduce": cmd_reproduce,
+    "bench": cmd_bench,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

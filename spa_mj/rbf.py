@@ -15,6 +15,8 @@ evaluates it (``h_direct`` is the textbook form, kept for tests).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["N_INPUTS", "PAPER_CENTERS", "PAPER_WIDTH", "RBFLayer", "auto_input_scale"]
@@ -75,6 +77,8 @@ class RBFLayer:
         self._k = -1.0 / (2.0 * self.widths**2)
         self._lin = -2.0 * self.centers
         self._const = N_INPUTS * self.centers**2
+        # plain-float copies for hth (h_j² = exp(2 × exponent)), the SPA hot path
+        self._hh_terms = list(zip((2.0 * self._k).tolist(), self._lin.tolist(), self._const.tolist()))
 
     @property
     def m(self) -> int:
@@ -85,14 +89,19 @@ class RBFLayer:
         """Return ``α̃ = α ⊘ σ``."""
         return np.asarray(alpha, dtype=float) / self.input_scale
 
-    def h(self, alpha) -> np.ndarray:
-        """Hidden-layer output ``h(α)``, shape (m,), each in (0, 1]."""
+    def _sums(self, alpha) -> tuple[float, float]:
+        """``(Σ α̃_i, Σ α̃_i²)`` of the scaled input."""
         s1 = 0.0
         s2 = 0.0
         for a, w in zip(alpha, self._inv_scale):
             q = a * w
             s1 += q
             s2 += q * q
+        return s1, s2
+
+    def h(self, alpha) -> np.ndarray:
+        """Hidden-layer output ``h(α)``, shape (m,), each in (0, 1]."""
+        s1, s2 = self._sums(alpha)
         return np.exp(self._k * (s2 + self._lin * s1 + self._const))
 
     def h_direct(self, alpha) -> np.ndarray:
@@ -102,7 +111,10 @@ class RBFLayer:
         return np.exp(-d2 / (2.0 * self.widths**2))
 
     def hth(self, alpha) -> float:
-        """``hᵀh``, the only network quantity the SPA controller needs."""
-        h = self.h(alpha)
-        return float(h @ h)
+        """``hᵀh = Σ_j h_j²``, the only network quantity the SPA controller needs.
+
+        Plain float arithmetic (no arrays): it runs inside every MuJoCo step.
+        """
+        s1, s2 = self._sums(alpha)
+        return sum([math.exp(k2 * (s2 + lin * s1 + c)) for k2, lin, c in self._hh_terms])
 

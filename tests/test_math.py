@@ -139,3 +139,11 @@ def test_pid_default_closed_loop_is_stable():
     Acl[4, 0] = 1.0
     Acl[5, 0], Acl[5, 5] = 1 / tau, -1 / tau
     assert np.all(np.linalg.eigvals(Acl).real < 0)
+
+
+def test_hth_fast_path_equals_h_squared():
+    layer = RBFLayer(PAPER_CENTERS, 5.0, input_scale=[1, 1, 1, 1, 23.4, 234, 480])
+    for _ in range(50):
+        alpha = RNG.normal(size=7) * RNG.choice([0.1, 1, 10, 100])
+        h = layer.h_direct(alpha)
+        assert layer.hth(alpha) == pytest.approx(float(h @ h), rel=1e-9, abs=1e-300)
