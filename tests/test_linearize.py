@@ -1,0 +1,394 @@
+"""Linearization cross-checks (issue 4): three routes, transitionFD, Hurwitz, ideal closed loop.
+
+Every expected value here is derived independently of spa_mj.plant: the CMD's
+matrices from its energy form (M q'' + Cd q' + K q = F u, K from ½ k (θ1/gr − θ2)²),
+its poles from det(M s² + Cd s + K) expanded by hand, the rigid-body velocity
+gain from the steady-state torque balance.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from spa_mj import linearize as L
+from spa_mj.plant import CMDParams
+from spa_mj.scenario import ScenarioError, load_scenario
+
+PAPER = dict(Jd=0.000425, Jl=0.3575, c11=0.004, c12=0.05, gr=4.0, k=8.45)
+OTHER = dict(Jd=0.0011, Jl=0.9, c11=0.02, c12=0.3, gr=2.5, k=31.0)
+
+
+def _sc(*overrides):
+    return load_scenario(None, list(overrides))
+
+
+def _plant_sets(vals):
+    return [f"plant.{k}={v!r}" for k, v in vals.items()]
+
+
+def independent_AB(Jd, Jl, c11, c12, gr, k):
+    """A, B in paper order from the energy form, q = (θ2, θ1)."""
+    M = np.diag([Jl, Jd])
+    Cd = np.diag([c12, c11])
+    K = k * np.array([[1.0, -1.0 / gr], [-1.0 / gr, 1.0 / gr**2]])  # Hessian of ½ k (θ1/gr − θ2)²
+    F = np.array([[0.0], [1.0]])  # Td acts on θ1
+    Minv = np.linalg.inv(M)
+    Aqv = np.block([[np.zeros((2, 2)), np.eye(2)], [-Minv @ K, -Minv @ Cd]])  # [q; q']
+    Bqv = np.vstack([np.zeros((2, 1)), Minv @ F])
+    P = np.zeros((4, 4))  # x = P [θ2, θ1, θ2', θ1']
+    P[0, 0] = P[1, 2] = P[2, 1] = P[3, 3] = 1.0
+    return P @ Aqv @ P.T, P @ Bqv
+
+
+def independent_poles(Jd, Jl, c11, c12, gr, k):
+    """Roots of det(M s² + Cd s + K) = s · cubic (expanded by hand)."""
+    cubic = [
+        Jl * Jd,
+        Jl * c11 + Jd * c12,
+        c11 * c12 + k * Jd + k * Jl / gr**2,
+        k * (c11 + c12 / gr**2),
+    ]
+    return np.concatenate([[0.0], np.roots(cubic)])
+
+
+def _matched(got, expected):
+    return L.match_poles(np.array([complex(*p) for p in got]), np.asarray(expected, dtype=complex))
+
+
+@pytest.fixture(scope="module")
+def paper_doc():
+    return L.report(_sc())
+
+
+@pytest.fixture(scope="module")
+def other_doc():
+    return L.report(_sc(*_plant_sets(OTHER)))
+
+
+# ------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("vals", [PAPER, OTHER], ids=["paper", "other"])
+def test_analytic_route_is_the_independent_closed_form(vals):
+    A, B = independent_AB(**vals)
+    sys_ = L.analytic_system(CMDParams(**vals))
+    assert L.rel_entry_error(sys_.A, A) < 1e-14
+    assert L.rel_entry_error(sys_.B, B) < 1e-14
+    np.testing.assert_array_equal(sys_.C, [[1, 0, 0, 0]])
+    np.testing.assert_array_equal(sys_.D, [[0]])
+
+
+@pytest.mark.parametrize("vals", [PAPER, OTHER], ids=["paper", "other"])
+def test_python_control_route_equals_closed_form(vals):
+    A, B = independent_AB(**vals)
+    sys_ = L.python_control_system(CMDParams(**vals))
+    assert L.rel_entry_error(sys_.A, A) < 1e-10
+    assert L.rel_entry_error(sys_.B, B) < 1e-10
+    np.testing.assert_array_equal(sys_.C, [[1, 0, 0, 0]])
+
+
+@pytest.mark.parametrize("doc", ["paper_doc", "other_doc"])
+def test_report_routes_agree_to_issue_tolerances(doc, request):
+    d = request.getfixturevalue(doc)
+    vals = {k: d["plant"][k] for k in PAPER}
+    A, B = independent_AB(**vals)
+    for route, tol in (("analytic", 1e-14), ("python_control", 1e-10), ("mujoco", 1e-8)):
+        r = d["routes"][route]
+        assert L.rel_entry_error(r["A"], A) < tol, route
+        assert L.rel_entry_error(r["B"], B) < tol, route
+    assert d["max_rel_error"]["python_control"] < 1e-10
+    assert d["max_rel_error"]["mujoco"] < 1e-8
+    # the reported error is the one of the documented definition
+    an = d["routes"]["analytic"]
+    mj = d["routes"]["mujoco"]
+    assert d["max_rel_error"]["mujoco"] == pytest.approx(
+        max(L.rel_entry_error(mj["A"], an["A"]), L.rel_entry_error(mj["B"], an["B"])), rel=1e-12, abs=1e-300
+    )
+
+
+def test_mujoco_route_native_order_is_mapped():
+    """MuJoCo's order is [qpos(drive, load), qvel(drive, load)]; the mapping is a permutation."""
+    sys_, info = L.mujoco_system(_sc())
+    assert info["native_order"] == ["qpos[drive]", "qpos[load]", "qvel[drive]", "qvel[load]"]
+    An = np.array(info["A_native"])
+    perm = [1, 3, 0, 2]  # paper x_i = native[perm[i]]
+    np.testing.assert_array_equal(np.asarray(sys_.A), An[np.ix_(perm, perm)])
+    assert info["actuator_force_max"] == 0.0
+
+
+def test_other_plant_moves_all_routes_the_same_way(paper_doc, other_doc):
+    A_p, _ = independent_AB(**PAPER)
+    A_o, B_o = independent_AB(**OTHER)
+    expected = independent_poles(**OTHER)
+    for route in ("analytic", "python_control", "mujoco"):
+        r = other_doc["routes"][route]
+        # moved: far from the paper's matrices ...
+        assert L.rel_entry_error(r["A"], A_p) > 0.1
+        # ... to the other plant's, with its poles
+        assert L.rel_entry_error(r["A"], A_o) < 1e-8
+        assert _matched(r["poles"], expected) < 1e-8 * np.max(np.abs(expected))
+        shift = np.array(r["poles"]) - np.array(paper_doc["routes"][route]["poles"])
+        shift_an = np.array(other_doc["routes"]["analytic"]["poles"]) - np.array(paper_doc["routes"]["analytic"]["poles"])
+        np.testing.assert_allclose(shift, shift_an, atol=1e-7)
+
+
+# ------------------------------------------------------------------ poles
+
+
+def test_paper_poles(paper_doc):
+    expected = independent_poles(**PAPER)
+    wn0 = math.sqrt(PAPER["k"] * (1 / PAPER["Jl"] + 1 / (PAPER["gr"] ** 2 * PAPER["Jd"])))
+    for route in ("analytic", "python_control", "mujoco"):
+        r = paper_doc["routes"][route]
+        assert _matched(r["poles"], expected) < 1e-9 * np.max(np.abs(expected)), route
+        pc = r["pole_classes"]
+        assert len(pc["rigid_body"]) == 1 and abs(complex(*pc["rigid_body"][0])) < 1e-9
+        assert len(pc["real"]) == 1 and len(pc["torsional"]) == 1
+        t = pc["torsional"][0]
+        assert t["pole"][0] == pytest.approx(-4.619, abs=5e-3)
+        assert t["pole"][1] == pytest.approx(35.261, abs=5e-3)
+        # Damping moves the undamped frequency only at second order in ζ
+        # (first-order eigenvalue perturbation by a symmetric damping matrix is
+        # real): |wn/ω0 − 1| ≤ ζ².
+        assert abs(t["wn"] / wn0 - 1.0) <= t["zeta"] ** 2
+        assert t["zeta"] == pytest.approx(-t["pole"][0] / t["wn"])
+        assert pc["real"][0] == pytest.approx(-0.3133, abs=1e-4)
+
+
+def test_undamped_torsional_pair_is_exactly_the_formula():
+    """With c11 = c12 = 0 the torsional pair is ±j sqrt(k (1/Jl + 1/(gr² Jd))) for every route."""
+    sc = _sc(*_plant_sets(OTHER))
+    sc = sc.replace(plant=dataclasses.replace(sc.plant, c11=0.0, c12=0.0))
+    p = sc.plant
+    w0 = math.sqrt(p.k * (1 / p.Jl + 1 / (p.gr**2 * p.Jd)))
+    systems = {
+        "analytic": L.analytic_system(p.params),
+        "python_control": L.python_control_system(p.params),
+        "mujoco": L.mujoco_system(sc)[0],
+    }
+    for name, s in systems.items():
+        tors = L.classify_poles(s.poles(), zero_tol=1e-7)["torsional"]
+        assert len(tors) == 1, name
+        assert tors[0]["wn"] == pytest.approx(w0, rel=1e-9), name
+        assert abs(tors[0]["pole"][0]) < 1e-7 * w0, name
+
+
+def test_zeros_and_dc_behaviour(paper_doc, other_doc):
+    for d in (paper_doc, other_doc):
+        p = d["plant"]
+        K = p["gr"] / (p["c11"] * p["gr"] ** 2 + p["c12"])  # steady speed θ2' per N m
+        for route in ("analytic", "python_control", "mujoco"):
+            r = d["routes"][route]
+            assert r["zeros"] == [] and r["transfer_identically_zero"] is False
+            assert r["dc"]["integrators"] == 1
+            assert r["dc"]["velocity_gain"] == pytest.approx(K, rel=1e-8)
+
+
+def test_classify_poles_pure():
+    pc = L.classify_poles([0.0, -2.0, -1 + 10j, -1 - 10j])
+    assert pc["rigid_body"] == [[0.0, 0.0]] and pc["real"] == [-2.0]
+    assert pc["time_constants"] == [0.5]
+    t = pc["torsional"][0]
+    assert t["wn"] == pytest.approx(math.hypot(1, 10)) and t["zeta"] == pytest.approx(1 / math.hypot(1, 10))
+
+
+def test_rel_entry_error_definition():
+    ref = np.array([[0.0, 2.0], [-4.0, 0.0]])
+    assert L.rel_entry_error(ref, ref) == 0.0
+    # a non-zero entry: relative to itself
+    assert L.rel_entry_error(ref + [[0, 0.02], [0, 0]], ref) == pytest.approx(0.01)
+    # a zero entry: relative to the largest entry (4)
+    assert L.rel_entry_error(ref + [[0.02, 0], [0, 0]], ref) == pytest.approx(0.005)
+
+
+# ------------------------------------------------------------- transitionFD
+
+
+def test_transition_fd_against_c2d_at_stated_order(paper_doc):
+    tf = paper_doc["transition_fd"]
+    assert tf["available"] and tf["expected_order"] == 1
+    oc = tf["order_check"]
+    h1, h2 = oc["timesteps"]
+    assert h1 / h2 == pytest.approx(10.0)
+    # O(h): ten times smaller step, ten times smaller relative difference
+    assert oc["measured_order_A"] == pytest.approx(1.0, abs=0.05)
+    assert oc["measured_order_B"] == pytest.approx(1.0, abs=0.05)
+    # not trivially zero: the scheme really differs from zoh at first order
+    assert oc["rel_error_A"][1] > 1e-6 and tf["rel_error_A_vs_c2d"] > 1e-6
+    # and MuJoCo's step is exactly the semi-implicit Euler map (implicit damping)
+    assert tf["rel_error_vs_scheme"]["A"] < 1e-8
+    assert tf["rel_error_vs_scheme"]["B"] < 1e-8
+
+
+def test_semi_implicit_map_is_first_order_against_expm():
+    from scipy.linalg import expm
+
+    A, B = independent_AB(**PAPER)
+    errs = []
+    for h in (1e-4, 1e-5):
+        Ad, _ = L.semi_implicit_map(A, B, h)
+        E = expm(A * h)
+        errs.append(np.max(np.abs(Ad - E)) / np.max(np.abs(E - np.eye(4))))
+    assert math.log10(errs[0] / errs[1]) == pytest.approx(1.0, abs=0.05)
+
+
+def test_transition_fd_refuses_rk4():
+    tf = L.mujoco_transition(_sc("sim.integrator=RK4", "sim.engine=mujoco"))
+    assert tf["available"] is False and "RK4" in tf["reason"]
+
+
+# ------------------------------------------------------------------ Hurwitz
+
+
+def test_paper_gains_triple_root(paper_doc):
+    hz = paper_doc["hurwitz"]
+    assert hz["c"] == [27.0, 27.0, 9.0] and hz["is_hurwitz"] and hz["roots_agree"]
+    np.testing.assert_allclose(np.array(hz["roots"]), [[-3.0, 0.0]] * 3, atol=1e-12)
+    # the unrefined eigenvalues of a triple root are only good to ~ 3 eps^(1/3)
+    assert _matched(hz["roots_raw"], [-3, -3, -3]) < 3 * 3 * np.finfo(float).eps ** (1 / 3)
+
+
+def test_hurwitz_roots_match_polynomial_and_routh_randomized():
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        c = rng.uniform(-5, 30, size=3)
+        hz = L.hurwitz_check(c)
+        c1, c2, c3 = c
+        r = np.roots([1.0, c3, c2, c1])
+        assert _matched(hz["roots"], r) < 1e-6 * max(1, np.max(np.abs(r)))
+        assert hz["is_hurwitz"] == bool(np.all(r.real < 0))
+        assert hz["roots_agree"]
+
+
+@pytest.mark.parametrize(
+    "c, word", [((27, 1, 1), "c3*c2 > c1"), ((-27, 27, 9), "c1 > 0"), ((27, 27, -9), "c3 > 0")]
+)
+def test_non_hurwitz_refused_with_routh_reason(c, word, tmp_path):
+    hz = L.hurwitz_check(c)
+    assert not hz["is_hurwitz"] and word in hz["reason"]
+    assert any(r["condition"] == word and not r["ok"] for r in hz["routh"])
+    with pytest.raises(ScenarioError, match="Routh"):
+        load_scenario(None, [f"controller.c={list(c)}"])
+    f = tmp_path / "bad.toml"
+    f.write_text(f"[controller]\nc = {list(c)}\n")
+    with pytest.raises(ScenarioError, match=word.replace("*", r"\*")):
+        load_scenario(f)
+
+
+# -------------------------------------------------------------- closed loop
+
+
+@pytest.mark.parametrize("eps", [0.1, 0.01])
+@pytest.mark.parametrize(
+    "c, roots",
+    [((27.0, 27.0, 9.0), (-3, -3, -3)), ((6.0, 11.0, 6.0), (-1, -2, -3))],  # (λ+3)³; (λ+1)(λ+2)(λ+3)
+    ids=["paper", "distinct"],
+)
+def test_closed_loop_ideal_poles(eps, c, roots):
+    sc = _sc(f"controller.eps={eps}", f"controller.c={list(c)}")
+    cl = L.closed_loop_ideal(sc)
+    c1, c2, c3 = c
+    np.testing.assert_allclose(np.poly(roots), [1, c3, c2, c1])  # the exact factorisation
+    expected_poly = np.polymul([1, c3, c2, c1], [1, 1 / eps])
+    np.testing.assert_allclose(cl["charpoly"], expected_poly, rtol=1e-9)
+    expected = np.array(list(roots) + [-1 / eps], dtype=complex)
+    assert _matched(cl["poles"], expected) < 1e-6
+    # the raw eigenvalues, with the triple root's cube-root sensitivity
+    assert _matched(cl["poles_raw"], expected) < 1e-3
+    assert cl["nominal_equals_plant"] is True
+
+
+def test_closed_loop_mismatch_is_flagged():
+    sc = _sc("nominal.k=9.0")
+    cl = L.closed_loop_ideal(sc)
+    assert cl["nominal_equals_plant"] is False
+    assert cl["max_rel_charpoly_error"] > 1e-3
+    assert any("nominal" in c for c in L.caveats(sc))
+
+
+# --------------------------------------------------------------- caveats
+
+
+def test_backlash_caveat_and_uncoupled_linearization():
+    d = L.report(_sc("plant.backlash=0.01"))
+    assert any("dead band" in c for c in d["caveats"])
+    for route in ("python_control", "mujoco"):
+        A = np.array(d["routes"][route]["A"])
+        # inside the band the spring has no slope: no k-terms
+        assert A[1, 0] == A[1, 2] == A[3, 0] == A[3, 2] == 0.0
+        assert d["routes"][route]["transfer_identically_zero"] is True
+    assert d["routes"]["analytic"]["transfer_identically_zero"] is False
+
+
+def test_friction_caveat_stick_regime():
+    d = L.report(_sc("plant.drive_friction=0.01", "sim.engine=mujoco"))
+    assert any("stick regime" in c for c in d["caveats"])
+    assert L.report(_sc())["caveats"] == []
+
+
+# --------------------------------------------------------- document, main
+
+
+def test_report_json_minimum_keys(paper_doc):
+    d = json.loads(json.dumps(paper_doc, allow_nan=False))
+    assert d["operating_point"] == {"x": [0.0, 0.0, 0.0, 0.0], "u": 0.0}
+    for route in ("analytic", "python_control", "mujoco"):
+        r = d["routes"][route]
+        assert np.shape(r["A"]) == (4, 4) and np.shape(r["B"]) == (4, 1) and np.shape(r["poles"]) == (4, 2)
+    assert set(d["max_rel_error"]) == {"python_control", "mujoco"}
+    assert set(d["hurwitz"]) >= {"c", "roots", "is_hurwitz"}
+    assert d["closed_loop_ideal"]["eps"] == 0.1 and np.shape(d["closed_loop_ideal"]["poles"]) == (4, 2)
+
+
+def test_main_writes_json_and_bode(tmp_path, capsys):
+    out = tmp_path / "lin"
+    assert L.main(_sc(), as_json=True, out=out) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert sorted(p.name for p in out.iterdir()) == ["bode.png", "linearize.json"]
+    assert json.loads((out / "linearize.json").read_text())["hurwitz"] == doc["hurwitz"]
+    png = (out / "bode.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    w, h = struct.unpack(">II", png[16:24])
+    assert w > 300 and h > 300
+    assert L.main(_sc(), as_json=False, out=None) == 0
+    text = capsys.readouterr().out
+    for word in ("analytic", "python_control", "mujoco", "Routh", "torsional", "transitionFD", "closed loop"):
+        assert word in text
+
+
+# -------------------------------------------------------------- CLI (subprocess)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "spa_mj.cli", "linearize", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_cli_json_only_stdout():
+    r = _cli("--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["max_rel_error"]["mujoco"] < 1e-8
+
+
+@pytest.mark.parametrize("how", ["set", "file"])
+def test_cli_refuses_non_hurwitz(how, tmp_path):
+    if how == "set":
+        r = _cli("--set", "controller.c=[27,1,1]")
+        word = "c3*c2 > c1"
+    else:
+        f = tmp_path / "neg.toml"
+        f.write_text("[controller]\nc = [-27.0, -27.0, -9.0]\n")
+        r = _cli(str(f))
+        word = "c1 > 0"
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "Routh" in err[0] and word in err[0]
+    assert r.stdout == ""
