@@ -770,7 +770,56 @@ def _jsonable(o):
 
 
 def report(scenario, x0=None, u0: float = 0.0, _systems: dict | None = None) -> dict:
-    """The JSON-able linearization report of ``scenario`` (keys: see README / final doc).
+    """The JSON-able linearization report of ``scenario`` (what ``--json`` prints).
+
+    Keys (units SI; poles, roots and zeros as ``[re, im]`` pairs in 1/s):
+
+    ``schema``
+        ``"spa_mj.linearize/1"``.
+    ``scenario``, ``plant``
+        The scenario's source and its ``[plant]`` table.
+    ``operating_point``
+        ``{"x": [4 floats, paper order], "u": drive torque N m}``.
+    ``state_order``, ``input``, ``output``
+        ``["theta2", "theta2_dot", "theta1", "theta1_dot"]``, ``Td``, ``theta2``.
+    ``torsional_frequency_undamped``
+        ``sqrt(k (1/Jl + 1/(gr² Jd)))``, rad/s.
+    ``velocity_gain_closed_form``
+        ``gr/(c11 gr² + c12)``: steady ``θ2'`` per N m of ``Td``, rad/s per N m.
+    ``routes.{analytic, python_control, mujoco}``
+        ``method``; ``A`` (4×4), ``B`` (4×1), ``C``, ``D``; ``poles``;
+        ``pole_classes`` (:func:`classify_poles`: ``rigid_body``, ``real``,
+        ``time_constants``, ``torsional`` with ``pole``, ``wn``, ``zeta``, ``wd``);
+        ``zeros`` of ``y/u``; ``transfer_identically_zero``; ``dc``
+        (:func:`dc_behaviour`: ``integrators``, ``velocity_gain``,
+        ``static_gain``); for python_control and mujoco also ``rel_error_A``,
+        ``rel_error_B``, ``max_rel_error`` against analytic; mujoco also
+        ``A_native``, ``B_native``, ``native_order`` (MuJoCo's joint order),
+        ``actuator_force_max`` (0: no controller in the differences), ``fd_step``.
+        A route that could not be computed has ``available: false`` and ``error``.
+    ``max_rel_error``
+        ``{"python_control": float, "mujoco": float}``;
+        ``max_rel_error_definition`` says what it is (:func:`rel_entry_error`).
+    ``transition_fd``
+        :func:`transition_check`: ``available``, ``timestep``, ``integrator``,
+        ``Ad``, ``Bd`` (MuJoCo, paper order), ``Ad_c2d``, ``Bd_c2d``,
+        ``rel_error_A_vs_c2d``, ``rel_error_B_vs_c2d``, ``rel_error_vs_scheme``,
+        ``expected_order`` (1), ``expected_order_text``, ``order_check``
+        (``timesteps``, ``rel_error_A``, ``rel_error_B``, ``measured_order_A``,
+        ``measured_order_B``); under RK4 ``available: false`` and ``reason``.
+    ``hurwitz``
+        :func:`hurwitz_check`: ``c``, ``polynomial``, ``roots``, ``roots_raw``,
+        ``routh``, ``reason``, ``is_hurwitz``, ``roots_agree``.
+    ``closed_loop_ideal``
+        :func:`closed_loop_ideal`: ``eps``, ``A``, ``B``, ``poles``, ``poles_raw``,
+        ``expected_poles``, ``max_pole_error``, ``charpoly``,
+        ``expected_charpoly``, ``max_rel_charpoly_error``, ``nominal_equals_plant``.
+    ``caveats``
+        List of strings (:func:`caveats`): backlash, friction, nominal ≠ plant.
+    ``figure``
+        Path of ``bode.png`` (only in ``linearize.json`` / output with ``--out``).
+
+    Non-finite floats are written as the strings ``"inf"``/``"-inf"`` (``null`` for NaN).
 
     Parameters
     ----------
