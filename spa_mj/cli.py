@@ -46,6 +46,13 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="results/reproduce", help="study folder (default: results/reproduce)")
     rep.add_argument("--no-plots", action="store_true")
 
+    swp = sub.add_parser("sweep", help="run a grid or random study over scenario keys (resumable)")
+    swp.add_argument("sweep", help="sweep TOML file")
+    swp.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    swp.add_argument("--executor", choices=("process", "serial"), default="process")
+    swp.add_argument("--out", help="study folder (default: results/sweep-<file>)")
+    swp.add_argument("--plots", action="store_true", help="write figures for every point")
+
     ben = sub.add_parser("bench", help="measure the performance ratios (controller, analytic, MuJoCo)")
     ben.add_argument("--quick", action="store_true", help="shorter measurements")
     return p
@@ -113,6 +120,21 @@ def cmd_reproduce(args) -> int:
     return 1 if any(r["diverged"] for r in rows) else 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import run_sweep
+
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    out = Path(args.out) if args.out else Path("results") / f"sweep-{Path(args.sweep).stem}"
+    rows = run_sweep(args.sweep, out, workers=args.workers, executor=args.executor, plots=args.plots)
+    failed = [r for r in rows if r["status"] == "failed"]
+    diverged = sum(r["status"] == "diverged" for r in rows)
+    print(f"summary    {out / 'summary.csv'}   ({len(rows)} points, {diverged} diverged, {len(failed)} failed)")
+    for r in failed:
+        print(f"  point {r['index']} failed: {r['error']}")
+    return 1 if failed else 0
+
+
 def cmd_bench(args) -> int:
     from .bench import main as bench_main
 
@@ -123,6 +145,7 @@ COMMANDS = {
     "simulate": cmd_simulate,
     "linearize": cmd_linearize,
     "reproduce": cmd_reproduce,
+    "sweep": cmd_sweep,
     "bench": cmd_bench,
 }
 
