@@ -37,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
 
     lin = sub.add_parser("linearize", help="cross-check the linearizations and the Hurwitz choice of c1..c3")
     lin.add_argument("scenario", nargs="?", help="scenario TOML file (default: the paper defaults)")
-    lin.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    lin.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override one key by dotted path (repeatable)")
     lin.add_argument("--json", action="store_true", help="print only the JSON document on stdout")
     lin.add_argument("--out", help="folder for linearize.json and the Bode figure")
     rep = sub.add_parser("reproduce", help="reproduce the paper's simulation section and report its claims")
