@@ -113,7 +113,7 @@ def test_parity_full_rbf():
     (first 0.5 s) and the RK4 bound over 1.5 s (measured 2e-8 there; over 5 s
     RK4 too drifts away, 6.1e-4 rad at 5 s)."""
     sc = sc_of('controller.kind="full_rbf"', t_final=1.5)
-    ra = A.simulate(assemble(sc))
+    ra = tight(sc)  # at rtol 1e-8 the analytic run itself is 1e-4 off here
     rk = mj(sc, "RK4")
     err = np.abs(rk.x[:, 0] - ra.x[:, 0])
     print(f"full_rbf RK4 1e-5 1.5 s: max|dx1| = {err.max():.3g}")
