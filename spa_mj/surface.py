@@ -12,7 +12,12 @@ import numpy as np
 from . import plant as _plant
 from .plant import CMDParams
 
-__all__ = ["routh_hurwitz", "check_hurwitz", "SurfaceState", "ErrorSurface"]
+__all__ = ["routh_hurwitz", "check_hurwitz", "SurfaceState", "ErrorSurface", "floats4"]
+
+
+def floats4(x) -> tuple[float, float, float, float]:
+    """The state as four Python floats (the fast path's arithmetic is on floats)."""
+    return float(x[0]), float(x[1]), float(x[2]), float(x[3])
 
 
 def routh_hurwitz(c) -> tuple[bool, str]:
@@ -100,8 +105,10 @@ class ErrorSurface:
 
         Plain float arithmetic (no arrays) so that it can run inside every
         physics step of MuJoCo, and so that a compiler could translate it.
+        ``x`` is any 4-sequence; pass Python floats for speed (NumPy scalars
+        work, at several times the cost).
         """
-        x1, x2, x3, x4 = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        x1, x2, x3, x4 = x
         a1, a2, a3 = self.a1, self.a2, self.a3
         c1, c2, c3 = self.c
         r0, r1, r2, r3, r4 = self.reference.derivatives(t)

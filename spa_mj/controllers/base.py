@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from ..surface import floats4
+
 __all__ = ["Controller", "EMPTY"]
 
 #: ``z'`` of a controller without state.
@@ -70,4 +72,4 @@ class Controller:
 
     def diagnostics(self, t: float, x, z) -> tuple[float, float]:
         """Return ``(s, hᵀh)`` at ``(t, x, z)`` for the record."""
-        return self.surface.evaluate(t, x)[1], self.hth(t, x, z)
+        return self.surface.evaluate(t, floats4(x))[1], self.hth(t, x, z)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..surface import floats4
 from .base import Controller
 
 __all__ = ["FullRBFController"]
@@ -32,8 +33,9 @@ class FullRBFController(Controller):
         self.n_adaptive = layer.m
 
     def _s_h(self, t, x):
-        _, s, v, _ = self.surface.evaluate(t, x)
-        h = self.layer.h((x[0], x[1], x[2], x[3], s, s / self.eps, v))
+        xf = floats4(x)
+        _, s, v, _ = self.surface.evaluate(t, xf)
+        h = self.layer.h((*xf, s, s / self.eps, v))
         return s, h
 
     def evaluate(self, t, x, z):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..surface import floats4
 from .base import EMPTY, Controller
 
 __all__ = ["IdealController"]
@@ -25,5 +26,5 @@ class IdealController(Controller):
         self._inv_f4 = 1.0 / surface.f4
 
     def evaluate(self, t, x, z):
-        _, s, v, F = self.surface.evaluate(t, x)
+        _, s, v, F = self.surface.evaluate(t, floats4(x))
         return -(F + v + s / self.eps) * self._inv_f4, EMPTY

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..surface import floats4
 from .base import Controller
 
 __all__ = ["SPAController"]
@@ -52,8 +53,9 @@ class SPAController(Controller):
         return np.array([self.phi0])
 
     def _s_hh(self, t, x):
-        _, s, v, _ = self.surface.evaluate(t, x)
-        hh = self.layer.hth((x[0], x[1], x[2], x[3], s, s / self.eps, v))
+        xf = floats4(x)
+        _, s, v, _ = self.surface.evaluate(t, xf)
+        hh = self.layer.hth((*xf, s, s / self.eps, v))
         return s, hh
 
     def evaluate(self, t, x, z):
