@@ -35,7 +35,6 @@ def sc_of(*overrides, t_final=None):
 
 
 def mj(sc, integrator="Euler", h=1e-5, *more):
-    from spa_mj.scenario import apply_overrides  # noqa: F401  (validated path below)
     import dataclasses
 
     sim = dataclasses.replace(sc.sim, engine="mujoco", integrator=integrator, timestep=h)
@@ -123,6 +122,23 @@ def test_parity_full_rbf():
     err = np.abs(re.x[:, 0] - ra.x[: re.t.size, 0])
     print(f"full_rbf Euler 1e-5 0.5 s: max|dx1| = {err.max():.3g}")
     assert err.max() < 3e-4
+
+
+@pytest.mark.slow
+def test_parity_full_rbf_20s_where_it_tracks():
+    """full_rbf over the full 20 s where its loop is well conditioned: run 1 without
+    the disturbance, where the full-weight network keeps tracking (steady rms
+    4.4e-4 rad). Both bounds of the issue hold over the whole run (measured:
+    Euler 2.5e-4 rad near t = 1.1 s, RK4 1.1e-11 rad), and the steady metrics agree."""
+    sc = sc_of('controller.kind="full_rbf"', 'disturbance.kind="none"')
+    ra = A.simulate(assemble(sc))  # default tolerances: 1e-9 rad from a 100x tighter run
+    for integrator, bound in (("Euler", 3e-4), ("RK4", 1e-5)):
+        rm = mj(sc, integrator)
+        assert not rm.diverged
+        err = np.abs(rm.x[:, 0] - ra.x[:, 0])
+        print(f"full_rbf d=0 {integrator} 20 s: max|dx1| = {err.max():.3g} at t = {rm.t[err.argmax()]:.3g}")
+        assert err.max() < bound
+        _metric_close(rm, ra, sc)
 
 
 # --------------------------------------------------------- convergence orders
