@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 from .controllers.lqr import DEFAULT_Q, DEFAULT_R
 from .controllers.pid import DEFAULT_GAINS
-from .plant import CMDParams
+from .plant import PAPER, CMDParams
 from .rbf import N_INPUTS, PAPER_CENTERS, PAPER_WIDTH
 from .surface import routh_hurwitz
 
@@ -50,12 +50,12 @@ class ScenarioError(ValueError):
 class PlantConfig:
     """``[plant]``: the physical CMD (what is simulated). SI units, radians."""
 
-    Jd: float = 0.000425
-    Jl: float = 0.3575
-    c11: float = 0.004
-    c12: float = 0.05
-    gr: float = 4.0
-    k: float = 8.45
+    Jd: float = PAPER.Jd
+    Jl: float = PAPER.Jl
+    c11: float = PAPER.c11
+    c12: float = PAPER.c12
+    gr: float = PAPER.gr
+    k: float = PAPER.k
     drive_friction: float = 0.0
     load_friction: float = 0.0
     backlash: float = 0.0

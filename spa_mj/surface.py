@@ -130,6 +130,12 @@ class ErrorSurface:
         v = c1 * e[1] + c2 * e[2] + c3 * e[3] - r[4]
         return SurfaceState(e=e, s=s, v=v, F=float(_plant.big_f(self.nominal, x)))
 
+    def s_alpha(self, t: float, x, eps: float) -> tuple[float, tuple]:
+        """Fast path: ``(s, α)`` with ``α = (x1, x2, x3, x4, s, s/ε, v)`` as a tuple of floats."""
+        xf = floats4(x)
+        _, s, v, _ = self.evaluate(t, xf)
+        return s, (*xf, s, s / eps, v)
+
     @staticmethod
     def alpha(x, s: float, v: float, eps: float) -> np.ndarray:
         """Network input ``α = [x1, x2, x3, x4, s, s/ε, v]`` (CONTROL.md §4, [10])."""

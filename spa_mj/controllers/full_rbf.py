@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..surface import floats4
 from .base import Controller
 
 __all__ = ["FullRBFController"]
@@ -33,10 +32,8 @@ class FullRBFController(Controller):
         self.n_adaptive = layer.m
 
     def _s_h(self, t, x):
-        xf = floats4(x)
-        _, s, v, _ = self.surface.evaluate(t, xf)
-        h = self.layer.h((*xf, s, s / self.eps, v))
-        return s, h
+        s, alpha = self.surface.s_alpha(t, x, self.eps)
+        return s, self.layer.h(alpha)
 
     def evaluate(self, t, x, z):
         s, h = self._s_h(t, x)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..surface import floats4
 from .base import Controller
 
 __all__ = ["SPAController"]
@@ -53,10 +52,8 @@ class SPAController(Controller):
         return np.array([self.phi0])
 
     def _s_hh(self, t, x):
-        xf = floats4(x)
-        _, s, v, _ = self.surface.evaluate(t, xf)
-        hh = self.layer.hth((*xf, s, s / self.eps, v))
-        return s, hh
+        s, alpha = self.surface.s_alpha(t, x, self.eps)
+        return s, self.layer.hth(alpha)
 
     def evaluate(self, t, x, z):
         s, hh = self._s_hh(t, x)
