@@ -165,6 +165,9 @@ def main(argv: list[str] | None = None) -> int:
     except EngineError as exc:
         print(f"spa-mj: engine error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # e.g. an unwritable --out folder; nothing half-written is left
+        print(f"spa-mj: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("spa-mj: interrupted", file=sys.stderr)
         return 130

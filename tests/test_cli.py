@@ -175,3 +175,13 @@ def test_diverged_simulate_exits_1_and_reports(tmp_path, capsys):
 def test_versions_are_strings():
     v = results.versions()
     assert all(isinstance(x, str) and x for x in v.values())
+
+
+def test_unwritable_out_is_one_line_exit_1(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    rc = cli.main(["simulate", "--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1",
+                   "--out", str(blocker / "sub" / "run"), "--no-plots"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and str(blocker) in err[0]
+    assert blocker.read_text() == "not a folder"
