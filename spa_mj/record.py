@@ -8,7 +8,6 @@ are comparable entry by entry.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,10 +128,3 @@ def make_record(assembly, engine: str, t, X, Z, u=None, **status) -> Record:
         **status,
     )
 
-
-def first_bad_index(X, bound: float) -> int | None:
-    """Index of the first row with a non-finite entry or ``|x_i| > bound``."""
-    X = np.asarray(X)
-    bad = ~np.all(np.isfinite(X), axis=1) | np.any(np.abs(np.nan_to_num(X, nan=math.inf)) > bound, axis=1)
-    idx = np.flatnonzero(bad)
-    return int(idx[0]) if idx.size else None
