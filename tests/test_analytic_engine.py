@@ -174,3 +174,15 @@ def test_eps_cancels_under_the_engaged_preset():
     _, rc = run_analytic(scale, "controller.eps=0.1", "sim.t_final=3", "sim.t_steady=1")
     _, rd = run_analytic(scale, "controller.eps=0.01", "sim.t_final=3", "sim.t_steady=1")
     assert np.max(np.abs(rc.x[:, 0] - rd.x[:, 0])) > 1e-4
+
+
+def test_transient_torque_spike_is_hidden_by_the_record_grid():
+    """Run 1's transient holds a torque spike two orders above what the 1 ms grid shows
+    (measured: 325 N m near t = 0.156 s on a 1 µs grid, 1.85 N m on the 1 ms grid)."""
+    ov = ("controller.rbf.input_scale=auto", "sim.t_final=0.3", "sim.t_steady=0.1")
+    _, coarse = run_analytic(*ov)
+    _, fine = run_analytic(*ov, "sim.record_dt=1e-5", "sim.rtol=1e-10", "sim.atol=1e-12")
+    assert np.max(np.abs(coarse.u)) < 10.0
+    assert np.max(np.abs(fine.u)) > 100.0
+    # the same trajectory: the fine grid's every 100th point is the coarse grid
+    np.testing.assert_allclose(fine.x[::100], coarse.x, atol=1e-5)
