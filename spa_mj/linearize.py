@@ -60,6 +60,7 @@ import control
 import numpy as np
 
 from . import plant as _plant
+from .results import write_text_atomic
 from .surface import routh_hurwitz
 
 __all__ = [
@@ -982,10 +983,9 @@ def format_report(doc: dict) -> str:
 
 def bode_figure(systems: dict, path: Path, title: str = "") -> Path:
     """Bode plot of ``y/u`` overlaying the routes (analytic solid, MuJoCo dashed); PNG, atomic."""
-    import matplotlib
+    from .plots import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     omega = np.logspace(-2, 3.5, 800)
     fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
@@ -1021,18 +1021,6 @@ def bode_figure(systems: dict, path: Path, title: str = "") -> Path:
     return path
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def main(scenario, as_json: bool = False, out: Path | None = None) -> int:
     """``spa-mj linearize``: print the report (or only JSON), write ``out`` files.
 
@@ -1058,7 +1046,7 @@ def main(scenario, as_json: bool = False, out: Path | None = None) -> int:
         bode_figure({k: systems[k] for k in ("analytic", "mujoco", "python_control") if k in systems}, out / "bode.png",
                     f"CMD y/u: analytic vs MuJoCo ({scenario.source})")
         doc["figure"] = str(out / "bode.png")
-        _write_atomic(out / "linearize.json", json.dumps(doc, indent=2) + "\n")
+        write_text_atomic(out / "linearize.json", json.dumps(doc, indent=2) + "\n")
     if as_json:
         sys.stdout.write(json.dumps(doc, indent=2) + "\n")
     else:

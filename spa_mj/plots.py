@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_run"]
+__all__ = ["pyplot", "plot_run"]
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on the headless Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -24,7 +25,7 @@ def plot_run(record, out_dir: str | Path, title: str | None = None) -> list[Path
 
     Returns the paths written.
     """
-    plt = _pyplot()
+    plt = pyplot()
     out = Path(out_dir)
     title = title or f"{record.controller} on {record.engine}"
     if record.diverged:

@@ -62,11 +62,9 @@ def _overrides(run: Run, engine: str, quick: bool) -> list[str]:
 
 
 def _figures(records: dict, out: Path) -> None:
-    import matplotlib
+    from .plots import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for col, name in enumerate(("run1_engaged", "run2_engaged")):
         r = records[name]

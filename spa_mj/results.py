@@ -19,7 +19,7 @@ import numpy as np
 from .metrics import compute_metrics
 from .scenario import to_toml
 
-__all__ = ["versions", "metrics_document", "write_results", "atomic_folder"]
+__all__ = ["versions", "metrics_document", "write_results", "atomic_folder", "write_text_atomic"]
 
 
 def versions() -> dict[str, str]:
@@ -52,6 +52,21 @@ def metrics_document(record, scenario) -> dict:
     if "mujoco_warnings" in record.extra:
         doc["mujoco_warnings"] = record.extra["mujoco_warnings"]
     return doc
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary sibling renamed into place."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
 
 
 class atomic_folder:

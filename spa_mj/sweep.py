@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .results import write_text_atomic
 from .scenario import Scenario, ScenarioError, load_scenario, to_toml
 
 __all__ = ["load_sweep", "run_sweep"]
@@ -185,7 +186,5 @@ def _write_summary(out: Path, rows: list[dict]) -> None:
     w = csv.DictWriter(buf, fieldnames=cols, restval="")
     w.writeheader()
     w.writerows(rows)
-    for name, text in (("summary.json", json.dumps(rows, indent=2) + "\n"), ("summary.csv", buf.getvalue())):
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(text)
-        tmp.replace(out / name)
+    write_text_atomic(out / "summary.json", json.dumps(rows, indent=2) + "\n")
+    write_text_atomic(out / "summary.csv", buf.getvalue())
