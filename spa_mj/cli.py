@@ -84,10 +84,11 @@ def _fmt(v, unit="") -> str:
 def cmd_simulate(args) -> int:
     from .assemble import assemble
     from .engines import simulate
-    from .results import write_results
+    from .results import check_replaceable, write_results
 
     sc = _load(args)
     out = Path(args.out) if args.out else _default_out(args, sc)
+    check_replaceable(out)  # refuse before a long run, not after it
     record = simulate(assemble(sc))
     doc = write_results(record, sc, out, plots=not args.no_plots)
     print(f"scenario   {sc.source}")
@@ -115,7 +116,9 @@ def cmd_linearize(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from .reproduce import reproduce
+    from .results import check_replaceable
 
+    check_replaceable(args.out, marker="summary.json")
     rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots)
     print(f"report     {Path(args.out) / 'report.md'}")
     return 1 if any(r["diverged"] for r in rows) else 0
@@ -154,12 +157,13 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``spa-mj``; returns the exit status."""
     from .engines import EngineError
+    from .results import OutFolderError
     from .scenario import ScenarioError
 
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (ScenarioError, UsageError) as exc:
+    except (ScenarioError, UsageError, OutFolderError) as exc:
         print(f"spa-mj: error: {exc}", file=sys.stderr)
         return 2
     except EngineError as exc:

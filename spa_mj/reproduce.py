@@ -140,7 +140,7 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
         One row per run: its settings and its metrics.
     """
     rows, records = [], {}
-    with atomic_folder(out) as tmp:
+    with atomic_folder(out, marker="summary.json") as tmp:
         for run in RUNS:
             sc = load_scenario(None, _overrides(run, engine, quick)).replace(source=f"reproduce:{run.name}")
             rec = simulate(assemble(sc))

@@ -19,7 +19,8 @@ import numpy as np
 from .metrics import compute_metrics
 from .scenario import to_toml
 
-__all__ = ["versions", "metrics_document", "write_results", "atomic_folder", "write_text_atomic"]
+__all__ = ["versions", "metrics_document", "write_results", "atomic_folder", "check_replaceable",
+           "write_text_atomic", "OutFolderError"]
 
 
 def versions() -> dict[str, str]:
@@ -69,17 +70,36 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
     return path
 
 
+class OutFolderError(ValueError):
+    """``--out`` names something that must not be replaced (a bad input: exit 2)."""
+
+
+def check_replaceable(target: str | Path, marker: str = "metrics.json") -> Path:
+    """Return ``target`` resolved if an output may be written there: it does not
+    exist, is an empty folder, or is a folder holding ``marker`` (an earlier
+    output of the same kind). Anything else raises :class:`OutFolderError`."""
+    t = Path(target).resolve()
+    if t.exists() and not (t.is_dir() and (not any(t.iterdir()) or (t / marker).is_file())):
+        raise OutFolderError(f"--out {t}: exists and is not an earlier output (no {marker}); refusing to replace it")
+    return t
+
+
 class atomic_folder:
     """Context manager: yields a temporary folder that becomes ``target`` on success.
 
-    An existing ``target`` is replaced only after the new folder is complete.
-    On an exception the temporary folder is removed and ``target`` is untouched.
+    An existing ``target`` is replaced only after the new folder is complete,
+    and only if it is empty or holds ``marker`` (i.e. it is an earlier output
+    of the same kind): any other existing file or folder raises
+    :class:`OutFolderError` before anything is written. On an exception the
+    temporary folder is removed and ``target`` is untouched.
     """
 
-    def __init__(self, target: str | Path):
+    def __init__(self, target: str | Path, marker: str = "metrics.json"):
         self.target = Path(target)
+        self.marker = marker
 
     def __enter__(self) -> Path:
+        self.target = check_replaceable(self.target, self.marker)
         self.target.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=self.target.parent))
         return self.tmp

@@ -185,3 +185,23 @@ def test_unwritable_out_is_one_line_exit_1(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and str(blocker) in err[0]
     assert blocker.read_text() == "not a folder"
+
+
+def test_out_never_replaces_a_foreign_folder(tmp_path, capsys):
+    """--out on an existing folder that is not an earlier results folder is refused
+    (exit 2, before running) and the folder is left as it was; an earlier results
+    folder is replaced."""
+    thesis = tmp_path / "thesis"
+    thesis.mkdir()
+    (thesis / "chapter1.tex").write_text("precious")
+    args = ["--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1", "--no-plots"]
+    assert cli.main(["simulate", *args, "--out", str(thesis)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "thesis" in err[0] and "metrics.json" in err[0]
+    assert sorted(p.name for p in thesis.iterdir()) == ["chapter1.tex"]
+    assert cli.main(["reproduce", "--quick", "--no-plots", "--out", str(thesis)]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis"]
+    run = tmp_path / "run"
+    assert cli.main(["simulate", *args, "--out", str(run)]) == 0
+    assert cli.main(["simulate", *args, "--set", "sim.t_final=0.3", "--out", str(run)]) == 0
+    assert json.loads((run / "metrics.json").read_text())["t_final"] == 0.3
