@@ -17,9 +17,9 @@ from .controllers import (
     PIDController,
     SPAController,
 )
-from .plant import CMDParams
+from .plant import Plant
 from .rbf import RBFLayer, auto_input_scale
-from .scenario import Scenario
+from .scenario import Scenario, SimConfig
 from .signals import (
     Disturbance,
     NoDisturbance,
@@ -40,8 +40,10 @@ class Assembly:
     Attributes
     ----------
     scenario : Scenario
-    plant : CMDParams
-        The simulated (true) linear parameters.
+    plant : Plant
+        The complete simulated plant (linear parameters, backlash, friction).
+    sim : SimConfig
+        The run settings (engine, horizon, integrator, ...).
     reference : SineReference
     disturbance : Disturbance
     controller : Controller
@@ -49,7 +51,8 @@ class Assembly:
     """
 
     scenario: Scenario
-    plant: CMDParams
+    plant: Plant
+    sim: SimConfig
     reference: SineReference
     disturbance: Disturbance
     controller: Controller
@@ -109,7 +112,8 @@ def assemble(sc: Scenario) -> Assembly:
     ref = make_reference(sc)
     return Assembly(
         scenario=sc,
-        plant=sc.plant.params,
+        plant=sc.plant.model,
+        sim=sc.sim,
         reference=ref,
         disturbance=make_disturbance(sc),
         controller=make_controller(sc, ref),

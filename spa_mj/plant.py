@@ -22,6 +22,7 @@ import numpy as np
 __all__ = [
     "CMDParams",
     "PAPER",
+    "Plant",
     "deadzone",
     "spring_deflection",
     "f1",
@@ -72,6 +73,34 @@ class CMDParams:
 
 #: The paper's parameter values (CONTROL.md §1).
 PAPER = CMDParams()
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The complete simulated drive: the linear CMD plus the robustness additions.
+
+    This is what an engine simulates; engines read it (never raw scenario
+    sections). The controller's *nominal* model is a separate :class:`CMDParams`.
+
+    Parameters
+    ----------
+    params : CMDParams
+        Inertias, damping, gear ratio and spring (SI units).
+    backlash : float
+        Total dead-zone width of the spring deflection, rad (0: none).
+    drive_friction, load_friction : float
+        Coulomb friction torque on the drive and load shafts, N m (0: none).
+    """
+
+    params: CMDParams = PAPER
+    backlash: float = 0.0
+    drive_friction: float = 0.0
+    load_friction: float = 0.0
+
+    @property
+    def has_friction(self) -> bool:
+        """True when either shaft has Coulomb friction."""
+        return self.drive_friction > 0.0 or self.load_friction > 0.0
 
 
 def deadzone(z: float, backlash: float) -> float:

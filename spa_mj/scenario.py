@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 from .controllers.lqr import DEFAULT_Q, DEFAULT_R
 from .controllers.pid import DEFAULT_GAINS
-from .plant import PAPER, CMDParams
+from .plant import PAPER, CMDParams, Plant
 from .rbf import N_INPUTS, PAPER_CENTERS, PAPER_WIDTH
 from .surface import routh_hurwitz
 
@@ -64,6 +64,11 @@ class PlantConfig:
     def params(self) -> CMDParams:
         """The linear part as :class:`~spa_mj.plant.CMDParams`."""
         return CMDParams(**{n: getattr(self, n) for n in PARAM_NAMES})
+
+    @property
+    def model(self) -> Plant:
+        """The complete simulated plant (linear part, backlash, friction)."""
+        return Plant(self.params, self.backlash, self.drive_friction, self.load_friction)
 
 
 @dataclass(frozen=True)

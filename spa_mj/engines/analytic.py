@@ -33,10 +33,10 @@ class _NonFinite(Exception):
 
 def closed_loop_rhs(assembly):
     """Return ``f(t, y)`` of the closed loop, ``y = [x (4), z (n_z)]``."""
-    p = assembly.plant
+    p = assembly.plant.params
     ctrl = assembly.controller
     dist = assembly.disturbance
-    backlash = assembly.scenario.plant.backlash
+    backlash = assembly.plant.backlash
     n_z = ctrl.n_z
     out = np.empty(4 + n_z)
 
@@ -64,9 +64,8 @@ def simulate(assembly) -> Record:
         is returned with ``diverged = True``, the time and the reason, and the
         grid points up to that time.
     """
-    sc = assembly.scenario
-    sim = sc.sim
-    if sc.plant.drive_friction > 0 or sc.plant.load_friction > 0:
+    sim = assembly.sim
+    if assembly.plant.has_friction:
         raise EngineError("the analytic engine has no Coulomb friction: use sim.engine = 'mujoco'")
     if sim.control_mode != "continuous":
         raise EngineError("the analytic engine runs control_mode = 'continuous' only: use sim.engine = 'mujoco'")
