@@ -15,11 +15,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from .errors import ScenarioError
 from .controllers.lqr import DEFAULT_Q, DEFAULT_R
 from .controllers.pid import DEFAULT_GAINS
 from .plant import PAPER, CMDParams, Plant
 from .rbf import N_INPUTS, PAPER_CENTERS, PAPER_WIDTH
 from .surface import routh_hurwitz
+from .tomlfile import read_toml
 
 __all__ = [
     "ScenarioError",
@@ -37,10 +39,6 @@ __all__ = [
 ]
 
 PARAM_NAMES = ("Jd", "Jl", "c11", "c12", "gr", "k")
-
-
-class ScenarioError(ValueError):
-    """A bad scenario: the message is one line naming the file and the key."""
 
 
 # ----------------------------------------------------------------- dataclasses
@@ -463,17 +461,7 @@ def load_scenario(path: str | Path | None, overrides: list[str] | None = None) -
     if path is None:
         return scenario_from_dict({}, "<defaults>", overrides)
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"{p}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{p}: cannot read scenario file ({exc.__class__.__name__}: {exc})") from None
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
-    return scenario_from_dict(raw, str(p), overrides)
+    return scenario_from_dict(read_toml(p, "scenario file"), str(p), overrides)
 
 
 # --------------------------------------------------------------------- writing
