@@ -1,4 +1,4 @@
-"""Linearization cross-checks (issue 4): three routes, transitionFD, Hurwitz, ideal closed loop.
+"""Linearization cross-checks: three routes, transitionFD, Hurwitz, ideal closed loop (docs/linearize.md).
 
 Every expected value here is derived independently of spa_mj.plant: the CMD's
 matrices from its energy form (M q'' + Cd q' + K q = F u, K from ½ k (θ1/gr − θ2)²),
@@ -14,6 +14,7 @@ import math
 import struct
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -352,7 +353,7 @@ def test_main_writes_json_and_bode(tmp_path, capsys):
     out = tmp_path / "lin"
     assert L.main(_sc(), as_json=True, out=out) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert sorted(p.name for p in out.iterdir()) == ["bode.png", "linearize.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["bode.png", "linearize.json", "manifest.json"]
     assert json.loads((out / "linearize.json").read_text())["hurwitz"] == doc["hurwitz"]
     png = (out / "bode.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
@@ -392,3 +393,164 @@ def test_cli_refuses_non_hurwitz(how, tmp_path):
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and "Routh" in err[0] and word in err[0]
     assert r.stdout == ""
+
+
+# ------------------------------------------------- the report object, its files
+
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "linearize.md"
+
+
+@pytest.fixture(scope="module")
+def paper_rep():
+    return L.build_report(_sc())
+
+
+def test_report_object_json_round_trip_and_text(paper_rep):
+    doc = paper_rep.to_json()
+    text = json.dumps(doc, allow_nan=False)  # strict JSON: no NaN or inf literals
+    back = json.loads(text)
+    assert back == doc
+    # the text is a function of the document alone: the same from a reloaded linearize.json
+    assert L.format_report(back) == paper_rep.to_text()
+    assert doc == L.report(_sc())  # deterministic
+    # every route's max_rel_error is printed, in route order, on the "max rel error" row
+    row = next(line for line in paper_rep.to_text().splitlines() if line.startswith("max rel error"))
+    cells = row[len("max rel error"):].split()
+    assert cells == ["(reference)"] + [f"{doc['routes'][r]['max_rel_error']:.2e}" for r in ("python_control", "mujoco")]
+    assert paper_rep.max_rel_error == doc["max_rel_error"]
+    # the systems are the ones reported
+    assert list(paper_rep.systems) == list(L.ROUTES)
+    for name, sys_ in paper_rep.systems.items():
+        np.testing.assert_array_equal(np.asarray(sys_.A), doc["routes"][name]["A"])
+        np.testing.assert_array_equal(np.asarray(sys_.B), doc["routes"][name]["B"])
+    cl = doc["closed_loop_ideal"]
+    assert f"eps = {cl['eps']:g} s (from {cl['eps_source']})" in paper_rep.to_text()
+
+
+def test_non_finite_values_are_strict_json():
+    """An integrator's static gain is inf: written as the string "inf", never as a bare Infinity."""
+    rep = L.build_report(_sc())
+    dc = rep.to_json()["routes"]["analytic"]["dc"]
+    assert dc["static_gain"] == "inf"
+    assert L.numerics.jsonable({"a": [math.nan, -math.inf, np.float64(2.0), np.bool_(True)]}) == {"a": [None, "-inf", 2.0, True]}
+
+
+def _keys(o, out):
+    """Every dict key anywhere in ``o``."""
+    if isinstance(o, dict):
+        for k, v in o.items():
+            out.add(k)
+            _keys(v, out)
+    elif isinstance(o, list):
+        for v in o:
+            _keys(v, out)
+    return out
+
+
+def test_docs_mention_every_key(paper_rep, tmp_path):
+    docs = DOCS.read_text(encoding="utf-8")
+    rep = dataclasses.replace(paper_rep, figure=str(tmp_path / "bode.png"))
+    doc = rep.to_json()
+    failed = L.Route("mujoco", "m", None, error="RuntimeError: x").to_json()
+    rk4 = L.transition_check(_sc("sim.integrator=RK4", "sim.engine=mujoco"))
+    top = set(doc)
+    per_route = set().union(*(set(r) for r in doc["routes"].values()), failed)
+    nested = _keys([doc, failed, rk4], set())
+    assert {"routes", "transition_fd", "figure", "caveats"} <= top and {"A_native", "available", "error"} <= per_route
+    for group in (top, per_route, nested):
+        missing = sorted(k for k in group if f"`{k}`" not in docs)
+        assert not missing, f"keys not described in docs/linearize.md: {missing}"
+
+
+def test_main_writes_a_linearize_results_folder(tmp_path, capsys):
+    from spa_mj.results import read_manifest
+
+    out = tmp_path / "lin"
+    assert L.main(_sc(), as_json=False, out=out) == 0
+    text = capsys.readouterr().out
+    man = read_manifest(out)
+    assert man["kind"] == "linearize" and man["files"] == ["bode.png", "linearize.json"]
+    doc = json.loads((out / "linearize.json").read_text(encoding="utf-8"))
+    assert doc["figure"] == str(out / "bode.png") and f"Bode figure: {out / 'bode.png'}" in text
+    # an earlier linearize output is replaced; nothing temporary is left beside it
+    assert L.main(_sc("plant.k=9.0"), as_json=True, out=out) == 0
+    assert json.loads((out / "linearize.json").read_text(encoding="utf-8"))["plant"]["k"] == 9.0
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith("spa-mj-lock")) == ["lin"]
+
+
+@pytest.mark.parametrize("what", ["user folder", "regular file"])
+def test_main_refuses_out_before_anything_runs(what, tmp_path, monkeypatch):
+    from spa_mj.linearize import command
+    from spa_mj.results import OutFolderError
+
+    def ran(*a, **k):
+        raise AssertionError("the report was computed before --out was checked")
+
+    monkeypatch.setattr(command, "build_report", ran)
+    out = tmp_path / "out"
+    if what == "user folder":
+        out.mkdir()
+        (out / "thesis.tex").write_text("mine", encoding="utf-8")
+    else:
+        out.write_text("mine", encoding="utf-8")
+    with pytest.raises(OutFolderError):
+        L.main(_sc(), out=out)
+    kept = out / "thesis.tex" if what == "user folder" else out
+    assert kept.read_text(encoding="utf-8") == "mine"
+
+
+# ------------------------------------------- linearize runs no engine, any kind
+
+
+def test_linearize_never_asks_for_engine_support(monkeypatch, capsys):
+    """Engine capability checks (analytic + friction, ...) are not linearize's business."""
+    import spa_mj.engines
+
+    def refuse(*a, **k):
+        raise AssertionError("linearize called spa_mj.engines.check_supported")
+
+    monkeypatch.setattr(spa_mj.engines, "check_supported", refuse, raising=False)
+    assert L.main(_sc("plant.drive_friction=0.01", "sim.engine=mujoco"), as_json=True) == 0
+    assert any("Coulomb friction" in c for c in json.loads(capsys.readouterr().out)["caveats"])
+
+
+def test_cli_linearize_accepts_friction_on_the_default_engine():
+    r = _cli("--set", "plant.drive_friction=0.01")
+    assert r.returncode == 0, r.stderr
+    assert "CAVEAT: Coulomb friction (drive 0.01 N m" in r.stdout and "stick regime" in r.stdout
+
+
+def test_mujoco_route_refuses_installed_callbacks():
+    import mujoco
+
+    from spa_mj.engines.mujoco.callbacks import HOOKS
+
+    for name in HOOKS:
+        get, put = getattr(mujoco, f"get_mjcb_{name}"), getattr(mujoco, f"set_mjcb_{name}")
+        before = get()
+        put(lambda *a: None)
+        try:
+            with pytest.raises(RuntimeError, match=f"mjcb_{name}"):
+                L.mujoco_system(_sc())
+            rep = L.build_report(_sc())
+            assert not rep.routes["mujoco"].available and f"mjcb_{name}" in rep.routes["mujoco"].error
+            assert "transition_fd" not in rep.to_json() and rep.to_json()["max_rel_error"]["mujoco"] is None
+        finally:
+            put(before)
+
+
+@pytest.mark.parametrize("section, eps, source", [
+    ('controller={kind="ideal", eps=0.05}', 0.05, "controller.eps, kind 'ideal'"),
+    ('controller={kind="lqr"}', None, "the ideal controller's default: kind 'lqr' has no eps"),
+    ('controller={kind="pid"}', None, "the ideal controller's default: kind 'pid' has no eps"),
+])
+def test_closed_loop_eps_per_controller_kind(section, eps, source):
+    from spa_mj.controllers.ideal import IdealConfig
+
+    sc = _sc(section)
+    e = IdealConfig().eps if eps is None else eps
+    cl = L.closed_loop_ideal(sc)
+    assert cl["eps"] == e and cl["eps_source"] == source
+    c1, c2, c3 = sc.controller.c
+    np.testing.assert_allclose(cl["charpoly"], np.polymul([1, c3, c2, c1], [1, 1 / e]), rtol=1e-9)
