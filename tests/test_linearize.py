@@ -97,7 +97,7 @@ def test_python_control_route_equals_closed_form(vals):
 
 
 @pytest.mark.parametrize("doc", ["paper_doc", "other_doc"])
-def test_report_routes_agree_to_issue_tolerances(doc, request):
+def test_report_routes_agree_to_stated_tolerances(doc, request):
     d = request.getfixturevalue(doc)
     vals = {k: d["plant"][k] for k in PAPER}
     A, B = independent_AB(**vals)
