@@ -1,27 +1,50 @@
-"""``spa-mj``: the command line of INTERFACES.md.
+"""``spa-mj``: the command line (README.md, docs/results.md).
 
-Exit status: 0 success, 2 bad input (file, key, value: one line, no
-traceback, nothing written), 1 a run that failed or diverged.
+Exit status: 0 success; 2 bad input (a file, key, value, option or output
+folder: one line on stderr, checked before anything runs, nothing written);
+1 a run that failed or diverged; 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-__all__ = ["main"]
+__all__ = ["main", "MAX_WORKERS"]
+
+MAX_WORKERS = 64
+"""Largest ``spa-mj sweep --workers``."""
 
 
 class UsageError(Exception):
     """Bad input detected by the command line itself (exit 2)."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (exit 2 through :func:`main`)."""
+
+    def error(self, message):
+        raise UsageError(f"{message} (see {self.prog} --help)")
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = None
+    if n is None or not 1 <= n <= MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"must be an integer from 1 to {MAX_WORKERS}, got {text[:40]!r}")
+    return n
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="spa-mj",
         description="Validation testbed for the SPA-RBF controller of Yang and Liu (2018) on a coupled motor drive.",
     )
@@ -41,6 +64,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="override one key by dotted path (repeatable)")
     lin.add_argument("--json", action="store_true", help="print only the JSON document on stdout")
     lin.add_argument("--out", help="folder for linearize.json and the Bode figure")
+
     rep = sub.add_parser("reproduce", help="reproduce the paper's simulation section and report its claims")
     rep.add_argument("--engine", choices=("analytic", "mujoco"), default="analytic")
     rep.add_argument("--quick", action="store_true", help="5 s runs instead of the paper's 20 s")
@@ -49,7 +73,8 @@ def _parser() -> argparse.ArgumentParser:
 
     swp = sub.add_parser("sweep", help="run a grid or random study over scenario keys (resumable)")
     swp.add_argument("sweep", help="sweep TOML file")
-    swp.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    swp.add_argument("--workers", type=_workers, default=1,
+                     help=f"parallel worker processes, 1..{MAX_WORKERS} (default 1)")
     swp.add_argument("--executor", choices=("process", "serial"), default="process")
     swp.add_argument("--out", help="study folder (default: results/sweep-<file>)")
     swp.add_argument("--plots", action="store_true", help="write figures for every point")
@@ -70,39 +95,61 @@ def _load(args):
 
 def _default_out(args, sc) -> Path:
     stem = Path(args.scenario).stem if args.scenario else "defaults"
-    return Path("results") / f"{stem}-{sc.sim.engine}"
+    return Path("results") / f"{stem or 'scenario'}-{sc.sim.engine}"
 
 
 def _fmt(v, unit="") -> str:
     if v is None:
         return "n/a"
     if isinstance(v, list):
-        return f"[{len(v)} values, |.|max = {max(abs(x) for x in v):.4g}]"
+        vals = [abs(x) for x in v if x is not None]
+        return f"[{len(v)} values, |.|max = {max(vals):.4g}]" if vals else f"[{len(v)} values]"
     return f"{v:.6g}{unit}"
+
+
+_CONTROL = ({c: f"\\x{c:02x}" for c in (*range(32), 0x7F, 0x85)} | {0x2028: "\\u2028", 0x2029: "\\u2029"}
+            | {10: "\\n", 13: "\\r", 9: " "})
+
+
+def _line(text) -> str:
+    """``text`` as one printable line (newlines and unencodable characters escaped)."""
+    text = str(text).translate(_CONTROL)
+    enc = getattr(sys.stderr, "encoding", None) or "utf-8"
+    try:
+        return text.encode(enc, "backslashreplace").decode(enc, "replace")
+    except LookupError:
+        return text.encode("ascii", "backslashreplace").decode("ascii")
+
+
+def _say(text: str = "") -> None:
+    print(_line(text))
 
 
 def cmd_simulate(args) -> int:
     from .assemble import assemble
-    from .engines import simulate
-    from .results import check_replaceable, write_results
+    from .engines import check_supported, simulate
+    from .results import atomic_folder, write_results
 
     sc = _load(args)
+    check_supported(sc)
+    assembly = assemble(sc)
     out = Path(args.out) if args.out else _default_out(args, sc)
-    check_replaceable(out)  # refuse before a long run, not after it
-    record = simulate(assemble(sc))
-    doc = write_results(record, sc, out, plots=not args.no_plots)
-    print(f"scenario   {sc.source}")
-    print(f"engine     {record.engine}   controller {record.controller}   "
-          f"t_final {sc.sim.t_final:g} s   wall {record.wall_time_s:.2f} s   steps {record.steps}")
-    print(f"rms e (t >= {sc.sim.t_steady:g} s)  {_fmt(doc['rms_error_ss'], ' rad')}")
-    print(f"max |e| (steady)   {_fmt(doc['max_error_ss'], ' rad')}")
-    print(f"IAE                {_fmt(doc['iae'], ' rad s')}")
-    print(f"max |u|            {_fmt(doc['max_abs_u'], ' N m')}")
-    print(f"int u^2 dt         {_fmt(doc['control_energy'], ' N^2 m^2 s')}")
-    print(f"final adaptive     {_fmt(doc['final_adaptive'])}")
-    print(f"results            {out}")
+    with atomic_folder(out, "run") as folder:  # refuses a bad --out before the run
+        record = simulate(assembly)
+        doc = write_results(record, sc, folder, plots=not args.no_plots)
+    _say(f"scenario   {sc.source}")
+    _say(f"engine     {record.engine}   controller {record.controller}   "
+         f"t_final {sc.sim.t_final:g} s   wall {record.wall_time_s:.2f} s   steps {record.steps}")
+    _say(f"rms e (t >= {sc.sim.t_steady:g} s)  {_fmt(doc['rms_error_ss'], ' rad')}")
+    _say(f"max |e| (steady)   {_fmt(doc['max_error_ss'], ' rad')}")
+    _say(f"IAE                {_fmt(doc['iae'], ' rad s')}")
+    _say(f"max |u|            {_fmt(doc['max_abs_u'], ' N m')}")
+    _say(f"int u^2 dt         {_fmt(doc['control_energy'], ' N^2 m^2 s')}")
+    _say(f"final adaptive     {_fmt(doc['final_adaptive'])}")
+    _say(f"results            {out}")
     if record.diverged:
-        print(f"DIVERGED at t = {record.diverged_at:.6g} s: {record.reason}")
+        at = "n/a" if record.diverged_at is None else f"{record.diverged_at:.6g}"
+        _say(f"DIVERGED at t = {at} s: {record.reason}")
         return 1
     return 0
 
@@ -116,26 +163,26 @@ def cmd_linearize(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from .reproduce import reproduce
-    from .results import check_replaceable
 
-    check_replaceable(args.out, marker="summary.json")
-    rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots)
-    print(f"report     {Path(args.out) / 'report.md'}")
-    return 1 if any(r["diverged"] for r in rows) else 0
+    rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots, progress=_say)
+    _say(f"report     {Path(args.out) / 'report.md'}")
+    diverged = [r["name"] for r in rows if r["diverged"]]
+    if diverged:
+        _say(f"DIVERGED   {', '.join(diverged)}")
+    return 1 if diverged else 0
 
 
 def cmd_sweep(args) -> int:
     from .sweep import run_sweep
 
-    if args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
-    out = Path(args.out) if args.out else Path("results") / f"sweep-{Path(args.sweep).stem}"
-    rows = run_sweep(args.sweep, out, workers=args.workers, executor=args.executor, plots=args.plots)
+    out = Path(args.out) if args.out else Path("results") / f"sweep-{Path(args.sweep).stem or 'study'}"
+    rows = run_sweep(args.sweep, out, workers=args.workers, executor=args.executor, plots=args.plots,
+                     progress=_say)
     failed = [r for r in rows if r["status"] == "failed"]
     diverged = sum(r["status"] == "diverged" for r in rows)
-    print(f"summary    {out / 'summary.csv'}   ({len(rows)} points, {diverged} diverged, {len(failed)} failed)")
+    _say(f"summary    {out / 'summary.csv'}   ({len(rows)} points, {diverged} diverged, {len(failed)} failed)")
     for r in failed:
-        print(f"  point {r['index']} failed: {r['error']}")
+        _say(f"  point {r['index']} failed: {r['error']}")
     return 1 if failed else 0
 
 
@@ -154,27 +201,44 @@ COMMANDS = {
 }
 
 
+def _terminate(signum, frame):
+    """SIGTERM: unwind like an interrupt, so that temporary folders are removed."""
+    raise SystemExit(128 + signum)
+
+
+def _error(prefix: str, exc) -> None:
+    print(_line(f"spa-mj: {prefix}{exc}"), file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``spa-mj``; returns the exit status."""
     from .engines import EngineError
+    from .errors import ScenarioError
     from .results import OutFolderError
-    from .scenario import ScenarioError
 
-    args = _parser().parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
+        args = _parser().parse_args(argv)
         return COMMANDS[args.command](args)
     except (ScenarioError, UsageError, OutFolderError) as exc:
-        print(f"spa-mj: error: {exc}", file=sys.stderr)
+        _error("error: ", exc)
         return 2
     except EngineError as exc:
-        print(f"spa-mj: engine error: {exc}", file=sys.stderr)
-        return 1
-    except OSError as exc:  # e.g. an unwritable --out folder; nothing half-written is left
-        print(f"spa-mj: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        _error("engine error: ", exc)
         return 1
     except KeyboardInterrupt:
-        print("spa-mj: interrupted", file=sys.stderr)
+        _error("", "interrupted")
         return 130
+    except OSError as exc:  # the disk filled up, a folder vanished during the run, ...
+        _error("error: ", f"{exc.strerror or exc}: {exc.filename or ''}".rstrip(": "))
+        return 1
+    except Exception as exc:  # last resort: one line, never a traceback
+        _error("internal error: ", f"{type(exc).__name__}: {exc}")
+        return 1
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

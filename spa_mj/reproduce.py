@@ -2,7 +2,7 @@
 
 Runs the paper's two parameter sets (ε, η, γ) = (0.1, 10, 10) and
 (0.01, 100, 100), each with the literal and the engaged RBF input preset
-(CONTROL.md §5), plus the runs that separate the paper's claim "smaller ε and
+(docs/equations.md §5), plus the runs that separate the paper's claim "smaller ε and
 larger η and γ improve tracking" into its parts (ε alone, γ and η together at
 γ/η = 1, γ/η alone). Writes one results folder per run, the paper-style
 comparison figures, ``summary.json`` and ``report.md``.
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .assemble import assemble
-from .engines import simulate
+from .engines import check_supported, simulate
 from .results import atomic_folder, write_results
 from .scenario import load_scenario
 
@@ -34,6 +34,8 @@ class Run:
     gamma: float
     eta: float
     preset: str
+    extra: tuple[str, ...] = ()
+    """Further ``--set`` overrides (none in the study itself)."""
 
 
 RUNS = (
@@ -58,15 +60,19 @@ def _overrides(run: Run, engine: str, quick: bool) -> list[str]:
     ]
     if quick:
         ov += ["sim.t_final=5", "sim.t_steady=2.5"]
-    return ov
+    return ov + list(run.extra)
 
 
 def _figures(records: dict, out: Path) -> None:
+    """``paper_figs_3_to_6.png`` (the two engaged runs) and ``tracking_errors.png``;
+    a run that is missing leaves its panel empty."""
     from .plots import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for col, name in enumerate(("run1_engaged", "run2_engaged")):
+        if name not in records:
+            continue
         r = records[name]
         axes[0, col].plot(r.t, r.xd[:, 0], "r-", lw=1.2, label="$x_d$")
         axes[0, col].plot(r.t, r.x[:, 0], "k--", lw=1.0, label="$x_1$")
@@ -95,12 +101,59 @@ def _figures(records: dict, out: Path) -> None:
     plt.close(fig)
 
 
-def _fmt(v, spec=".4g"):
-    return "n/a" if v is None else format(v, spec)
+def _fmt(v, spec=".4g") -> str:
+    """A number for the report; ``n/a`` for a missing or non-finite one."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        return "n/a"
+    return format(v, spec)
+
+
+def _cell(r: dict, key: str, spec=".4g") -> str:
+    """A table cell: the metric, or why it is missing."""
+    if r.get("diverged") and r.get(key) is None:
+        return f"diverged (t = {_fmt(r.get('diverged_at'))} s)"
+    return _fmt(r.get(key), spec)
+
+
+def _claims(by: dict) -> list[str]:
+    """The paper's claims, each measured when the runs it needs gave their metrics."""
+
+    def val(name, key):
+        return by.get(name, {}).get(key)
+
+    def missing(*names):
+        gone = [n for n in names if n not in by]
+        bad = [n for n in names if n in by and by[n].get("diverged")]
+        parts = ([f"{', '.join(gone)} not run"] if gone else []) + ([f"{', '.join(bad)} diverged"] if bad else [])
+        return "; ".join(parts) or "metrics missing"
+
+    lines = []
+    h1, h2, u1 = val("run1_literal", "max_hh"), val("run2_literal", "max_hh"), val("run1_literal", "max_abs_u")
+    if None not in (h1, h2, u1):
+        lines.append(f"- *The literal settings engage the network*: max hᵀh = {_fmt(h1, '.3g')} (run 1) and "
+                     f"{_fmt(h2, '.3g')} (run 2); the literal controller's largest torque is {_fmt(u1, '.3g')} N m.")
+    else:
+        lines.append(f"- *The literal settings engage the network*: not measured ({missing('run1_literal', 'run2_literal')}).")
+    e1, e2 = val("run1_engaged", "rms_error_ss"), val("run2_engaged", "rms_error_ss")
+    if e1 is not None and e2 is not None:
+        ratio = f" (ratio {_fmt(e2 / e1, '.3f')})" if e1 > 0 else ""
+        lines.append(f"- *Run 2 tracks better than run 1*: steady rms error {_fmt(e2)} rad against {_fmt(e1)} rad{ratio}.")
+    else:
+        lines.append(f"- *Run 2 tracks better than run 1*: not measured ({missing('run1_engaged', 'run2_engaged')}).")
+    parts = [(label, name, val(name, "rms_error_ss")) for label, name in (
+        ("ε alone", "eps_only"), ("γ and η together (γ/η = 1)", "gamma_eta_only"), ("γ/η = 10", "ratio_10"))]
+    lines.append("- " + "; ".join(
+        f"*{label}*: {_fmt(v)} rad" if v is not None else f"*{label}*: not measured ({missing(name)})"
+        for label, name, v in parts) + ".")
+    lines += [
+        "- Under the engaged preset σ is computed from α(0), so the scaled input s/(ε σ6) = s b/|s(0)| does",
+        "  not depend on ε: ε drops out of the SPA controller entirely (compare eps_only with run1_engaged).",
+    ]
+    return lines
 
 
 def _report(rows: list[dict], engine: str, quick: bool) -> str:
-    by = {r["name"]: r for r in rows}
+    """``report.md``: the table of runs and the claims; diverged runs are marked, never dropped."""
     lines = [
         f"# Reproduction of Yang and Liu (2018), Section V — engine `{engine}`{' (quick: 5 s runs)' if quick else ''}",
         "",
@@ -110,23 +163,14 @@ def _report(rows: list[dict], engine: str, quick: bool) -> str:
     for r in rows:
         lines.append(
             f"| {r['name']} | {r['role']} | {r['eps']:g} | {r['gamma']:g} | {r['eta']:g} | {r['preset']} | "
-            f"{_fmt(r['max_hh'], '.3g')} | {_fmt(r['rms_error_ss'])} | {_fmt(r['max_abs_u'])} | {_fmt(r['final_adaptive'])} |"
+            f"{_fmt(r['max_hh'], '.3g')} | {_cell(r, 'rms_error_ss')} | {_cell(r, 'max_abs_u')} | "
+            f"{_fmt(r['final_adaptive'])} |"
         )
-    r1, r2 = by["run1_engaged"], by["run2_engaged"]
-    lines += [
-        "",
-        "## Claims",
-        "",
-        f"- *The literal settings engage the network*: max hᵀh = {by['run1_literal']['max_hh']:.3g} "
-        f"(run 1) and {by['run2_literal']['max_hh']:.3g} (run 2); the literal controller's largest torque is "
-        f"{by['run1_literal']['max_abs_u']:.3g} N m.",
-        f"- *Run 2 tracks better than run 1*: steady rms error {r2['rms_error_ss']:.4g} rad against "
-        f"{r1['rms_error_ss']:.4g} rad (ratio {r2['rms_error_ss'] / r1['rms_error_ss']:.3f}).",
-        f"- *ε alone*: {by['eps_only']['rms_error_ss']:.4g} rad; *γ and η together (γ/η = 1)*: "
-        f"{by['gamma_eta_only']['rms_error_ss']:.4g} rad; *γ/η = 10*: {by['ratio_10']['rms_error_ss']:.4g} rad.",
-        "- Under the engaged preset σ is computed from α(0), so the scaled input s/(ε σ6) = s b/|s(0)| does",
-        "  not depend on ε: ε drops out of the SPA controller entirely (compare eps_only with run1_engaged).",
-    ]
+    div = [r for r in rows if r["diverged"]]
+    if div:
+        lines += ["", "Diverged: " + "; ".join(
+            f"{r['name']} at t = {_fmt(r['diverged_at'])} s ({r['diverged_reason']})" for r in div) + "."]
+    lines += ["", "## Claims", "", *_claims({r["name"]: r for r in rows})]
     return "\n".join(lines) + "\n"
 
 
@@ -134,26 +178,40 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
               progress=print) -> list[dict]:
     """Run :data:`RUNS` on ``engine`` and write the study folder ``out`` (complete or absent).
 
+    Every run's scenario is resolved and checked, and ``out`` claimed, before
+    the first run starts. A diverged run is a result: its folder is written
+    and the report marks it.
+
     Returns
     -------
     list of dict
         One row per run: its settings and its metrics.
+
+    Raises
+    ------
+    ScenarioError, OutFolderError
+        Before anything runs (exit 2).
     """
+    study = []
+    for run in RUNS:
+        sc = load_scenario(None, _overrides(run, engine, quick)).replace(source=f"reproduce:{run.name}")
+        check_supported(sc)
+        study.append((run, sc, assemble(sc)))
     rows, records = [], {}
-    with atomic_folder(out, marker="summary.json") as tmp:
-        for run in RUNS:
-            sc = load_scenario(None, _overrides(run, engine, quick)).replace(source=f"reproduce:{run.name}")
-            rec = simulate(assemble(sc))
+    with atomic_folder(out, "reproduce") as tmp:
+        for run, sc, assembly in study:
+            rec = simulate(assembly)
             doc = write_results(rec, sc, tmp / run.name, plots=plots)
             hh = rec.hh[np.isfinite(rec.hh)]
             row = dict(name=run.name, role=run.role, eps=run.eps, gamma=run.gamma, eta=run.eta,
                        preset=run.preset, max_hh=float(hh.max()) if hh.size else None, **doc)
             rows.append(row)
             records[run.name] = rec
+            status = f"DIVERGED at t = {_fmt(rec.diverged_at)} s" if rec.diverged else "ok"
             progress(f"{run.name:16s} rms e = {_fmt(doc['rms_error_ss'])} rad  max|u| = {_fmt(doc['max_abs_u'])} N m"
-                     f"  ({rec.wall_time_s:.1f} s)")
+                     f"  ({rec.wall_time_s:.1f} s, {status})")
         if plots:
             _figures(records, tmp)
-        (tmp / "summary.json").write_text(json.dumps(rows, indent=2, allow_nan=False) + "\n")
-        (tmp / "report.md").write_text(_report(rows, engine, quick))
+        (tmp / "summary.json").write_text(json.dumps(rows, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        (tmp / "report.md").write_text(_report(rows, engine, quick), encoding="utf-8")
     return rows

@@ -1,4 +1,4 @@
-"""Scenario validation, ``spa-mj simulate`` and the results folder (INTERFACES.md)."""
+"""Scenario validation, ``spa-mj simulate`` and the results folder (docs/results.md)."""
 
 from __future__ import annotations
 
@@ -114,7 +114,10 @@ def test_simulate_writes_a_complete_results_folder(tmp_path, capsys):
     assert rc == 0
     assert "rms e" in capsys.readouterr().out
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["adaptive.png", "control.png", "metrics.json", "scenario.toml", "tracking.png", "trajectory.npz"]
+    assert names == ["adaptive.png", "control.png", "manifest.json", "metrics.json", "scenario.toml", "tracking.png",
+                     "trajectory.npz"]
+    manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    assert manifest["kind"] == "run" and manifest["files"] == [n for n in names if n != "manifest.json"]
     doc = json.loads((out / "metrics.json").read_text())
     for key in ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy", "final_adaptive",
                 "diverged", "diverged_at", "engine", "controller", "wall_time_s", "steps", "versions"):
@@ -146,7 +149,7 @@ def test_results_without_network_have_nan_hh_and_no_adaptive(tmp_path):
     assert json.loads((out / "metrics.json").read_text())["final_adaptive"] is None
 
 
-def test_failed_write_leaves_nothing_and_keeps_old_folder(tmp_path, monkeypatch):
+def test_failed_write_leaves_nothing_and_keeps_old_folder(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
     args = ["simulate", "--set", "sim.t_final=0.5", "--set", "sim.t_steady=0.2", "--out", str(out)]
     assert cli.main(args + ["--no-plots"]) == 0
@@ -156,8 +159,9 @@ def test_failed_write_leaves_nothing_and_keeps_old_folder(tmp_path, monkeypatch)
         raise RuntimeError("disk full")
 
     monkeypatch.setattr("spa_mj.plots.plot_run", boom)
-    with pytest.raises(RuntimeError):
-        cli.main(args)
+    assert cli.main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["spa-mj: internal error: RuntimeError: disk full"]
     assert (out / "metrics.json").read_text() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
@@ -172,19 +176,39 @@ def test_diverged_simulate_exits_1_and_reports(tmp_path, capsys):
     assert doc["diverged"] is True and doc["diverged_at"] > 0
 
 
-def test_versions_are_strings():
+def test_versions_are_the_installed_ones():
+    import platform
+
+    import control
+    import mujoco
+    import scipy
+
+    import spa_mj
+
     v = results.versions()
-    assert all(isinstance(x, str) and x for x in v.values())
+    assert v == {"spa_mj": spa_mj.__version__, "python": platform.python_version(), "numpy": np.__version__,
+                 "scipy": scipy.__version__, "mujoco": mujoco.__version__, "python-control": control.__version__}
 
 
-def test_unwritable_out_is_one_line_exit_1(tmp_path, capsys):
+@pytest.mark.parametrize("where", ["under_a_file", "proc", "file_itself"])
+def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys, monkeypatch, where):
+    """An --out that cannot be written is one line and exit 2, found before anything runs."""
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
+    out = {"under_a_file": blocker / "sub" / "run", "proc": "/proc/spa-mj-test/run", "file_itself": blocker}[where]
+    import spa_mj.engines as engines
+
+    def never(*a, **k):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(engines, "simulate", never)
     rc = cli.main(["simulate", "--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1",
-                   "--out", str(blocker / "sub" / "run"), "--no-plots"])
+                   "--out", str(out), "--no-plots"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 1 and len(err) == 1 and str(blocker) in err[0]
+    assert rc == 2 and len(err) == 1, err
+    assert str(out) in err[0]
     assert blocker.read_text() == "not a folder"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
 def test_out_never_replaces_a_foreign_folder(tmp_path, capsys):
@@ -197,7 +221,7 @@ def test_out_never_replaces_a_foreign_folder(tmp_path, capsys):
     args = ["--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1", "--no-plots"]
     assert cli.main(["simulate", *args, "--out", str(thesis)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "thesis" in err[0] and "metrics.json" in err[0]
+    assert len(err) == 1 and "thesis" in err[0] and "manifest.json" in err[0]
     assert sorted(p.name for p in thesis.iterdir()) == ["chapter1.tex"]
     assert cli.main(["reproduce", "--quick", "--no-plots", "--out", str(thesis)]) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis"]
@@ -205,3 +229,64 @@ def test_out_never_replaces_a_foreign_folder(tmp_path, capsys):
     assert cli.main(["simulate", *args, "--out", str(run)]) == 0
     assert cli.main(["simulate", *args, "--set", "sim.t_final=0.3", "--out", str(run)]) == 0
     assert json.loads((run / "metrics.json").read_text())["t_final"] == 0.3
+    # an output of another kind is not replaced either
+    assert cli.main(["reproduce", "--quick", "--no-plots", "--out", str(run)]) == 2
+    assert "'run' output, not a 'reproduce' one" in capsys.readouterr().err
+
+
+def test_a_user_file_beside_results_is_never_replaced(tmp_path, capsys):
+    """A folder holding metrics.json and a user's thesis.tex (an old-style results
+    folder someone wrote into, or an earlier output with a file added) is refused
+    with exit 2 and left exactly as it was."""
+    args = ["--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1", "--no-plots"]
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "metrics.json").write_text("{}")
+    (legacy / "thesis.tex").write_text("precious")
+    assert cli.main(["simulate", *args, "--out", str(legacy)]) == 2
+    assert sorted(p.name for p in legacy.iterdir()) == ["metrics.json", "thesis.tex"]
+    run = tmp_path / "run"
+    assert cli.main(["simulate", *args, "--out", str(run)]) == 0
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    (run / "thesis.tex").write_text("precious")
+    capsys.readouterr()
+    assert cli.main(["simulate", *args, "--out", str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "thesis.tex" in err[0] and "did not write" in err[0]
+    assert (run / "thesis.tex").read_text() == "precious"
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.name != "thesis.tex"} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["legacy", "run"]
+
+
+@pytest.mark.parametrize("argv,word", [
+    (["sweep", "x.toml", "--workers", "0"], "--workers"),
+    (["sweep", "x.toml", "--workers", "1" + "0" * 40], "--workers"),
+    (["sweep", "x.toml", "--workers", "two"], "--workers"),
+    (["sweep", "x.toml", "--workers", "9" * 5000], "--workers"),
+    (["simulate", "--engine", "bullet"], "invalid choice"),
+    (["simulate", "--frobnicate"], "unrecognized arguments"),
+    (["launch"], "invalid choice"),
+    ([], "required"),
+])
+def test_bad_command_line_is_one_line_exit_2(tmp_path, capsys, monkeypatch, argv, word):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and word in err[0] and len(err[0]) < 300, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unexpected_exception_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
+    def broken(args):
+        raise ZeroDivisionError("float division by zero\nsecond line")
+
+    monkeypatch.setitem(cli.COMMANDS, "simulate", broken)
+    assert cli.main(["simulate"]) == 1
+    assert capsys.readouterr().err == "spa-mj: internal error: ZeroDivisionError: float division by zero\\nsecond line\n"
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(cli.COMMANDS, "simulate", interrupted)
+    assert cli.main(["simulate"]) == 130
+    assert capsys.readouterr().err.strip() == "spa-mj: interrupted"

@@ -14,7 +14,7 @@ def test_reproduce_quick_writes_report(tmp_path, capsys):
     rows = json.loads((out / "summary.json").read_text())
     assert [r["name"] for r in rows] == [r.name for r in RUNS]
     by = {r["name"]: r for r in rows}
-    # the paper's literal settings never engage the network (CONTROL.md §5)
+    # the paper's literal settings never engage the network (docs/equations.md §5)
     assert by["run1_literal"]["max_hh"] < 1e-20 and by["run2_literal"]["max_hh"] < 1e-20
     assert by["run1_engaged"]["max_hh"] > 1e-3
     for r in rows:
