@@ -1,6 +1,9 @@
 """Scenario -> plant, signals and controller objects (the first arrow of the data flow).
 
 Both engines start from :func:`assemble`, so they run the very same objects.
+The controller and the disturbance are built by the factory their ``kind``
+registered (:data:`spa_mj.controllers.CONTROLLERS`,
+:data:`spa_mj.signals.DISTURBANCES`); an unregistered kind raises.
 """
 
 from __future__ import annotations
@@ -9,26 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import (
-    Controller,
-    FullRBFController,
-    IdealController,
-    LQRController,
-    PIDController,
-    SPAController,
-)
+from .controllers import CONTROLLERS, Controller
 from .plant import Plant
-from .rbf import RBFLayer, auto_input_scale
 from .scenario import Scenario, SimConfig
-from .signals import (
-    Disturbance,
-    NoDisturbance,
-    NoiseDisturbance,
-    SineDisturbance,
-    SineReference,
-    StepDisturbance,
-)
-from .surface import ErrorSurface
+from .signals import DISTURBANCES, Disturbance, SineReference
 
 __all__ = ["Assembly", "assemble", "make_reference", "make_disturbance", "make_controller"]
 
@@ -48,6 +35,7 @@ class Assembly:
     disturbance : Disturbance
     controller : Controller
     x0 : ndarray, shape (4,)
+        Initial state, rad and rad/s.
     """
 
     scenario: Scenario
@@ -61,50 +49,36 @@ class Assembly:
 
 def make_reference(sc: Scenario) -> SineReference:
     """The ``[reference]`` signal."""
-    return SineReference(sc.reference.amplitude, sc.reference.frequency)
+    return sc.reference.signal()
 
 
 def make_disturbance(sc: Scenario) -> Disturbance:
-    """The ``[disturbance]`` signal (noise covers ``[0, sim.t_final]``)."""
-    d = sc.disturbance
-    if d.kind == "none":
-        return NoDisturbance(d.on)
-    if d.kind == "sine":
-        return SineDisturbance(d.amplitude, d.frequency, d.on)
-    if d.kind == "step":
-        return StepDisturbance(d.amplitude, d.t_start, d.on)
-    return NoiseDisturbance(d.amplitude, d.dt, d.seed, sc.sim.t_final, d.on)
+    """The ``[disturbance]`` signal, built by its kind's registered factory.
 
-
-def input_scale(sc: Scenario, surface: ErrorSurface) -> np.ndarray:
-    """The RBF input scaling σ of ``controller.rbf.input_scale`` (CONTROL.md §5)."""
-    rbf = sc.controller.rbf
-    if rbf.input_scale == "literal":
-        return np.ones(7)
-    if rbf.input_scale == "auto":
-        x0 = np.asarray(sc.sim.x0, dtype=float)
-        _, s0, v0, _ = surface.evaluate(0.0, x0)
-        alpha0 = ErrorSurface.alpha(x0, s0, v0, sc.controller.eps)
-        return auto_input_scale(alpha0, rbf.max_width)
-    return np.asarray(rbf.input_scale, dtype=float)
+    Raises
+    ------
+    spa_mj.registry.UnknownKind
+        ``disturbance.kind`` is not registered (a :class:`~spa_mj.errors.ScenarioError`).
+    """
+    return DISTURBANCES.get(sc.disturbance.kind).factory(sc)
 
 
 def make_controller(sc: Scenario, reference: SineReference | None = None) -> Controller:
-    """The ``[controller]`` object, working on the *nominal* model."""
-    c = sc.controller
-    reference = reference or make_reference(sc)
-    surface = ErrorSurface(sc.nominal, c.c, reference)
-    if c.kind in ("spa", "full_rbf"):
-        layer = RBFLayer(c.rbf.centers, c.rbf.width, input_scale(sc, surface))
-        if c.kind == "spa":
-            return SPAController(surface, layer, c.eps, c.gamma, c.eta, c.a, c.phi0)
-        return FullRBFController(surface, layer, c.eps, c.gamma, c.eta)
-    if c.kind == "ideal":
-        return IdealController(surface, c.eps)
-    if c.kind == "lqr":
-        return LQRController(surface, c.lqr_q, c.lqr_r)
-    e00 = sc.sim.x0[0] - reference.derivatives(0.0)[0]
-    return PIDController(surface, c.kp, c.ki, c.kd, c.tau_d, e0_initial=e00)
+    """The ``[controller]`` object (working on the *nominal* model), built by its kind's factory.
+
+    Parameters
+    ----------
+    sc : Scenario
+    reference : SineReference, optional
+        The reference to track (default: ``sc``'s).
+
+    Raises
+    ------
+    spa_mj.registry.UnknownKind
+        ``controller.kind`` is not registered (a :class:`~spa_mj.errors.ScenarioError`).
+    """
+    factory = CONTROLLERS.get(sc.controller.kind).factory
+    return factory(sc, reference if reference is not None else make_reference(sc))
 
 
 def assemble(sc: Scenario) -> Assembly:

@@ -19,11 +19,10 @@ import time
 import numpy as np
 
 from .assemble import assemble
+from .controllers import CONTROLLERS, NetworkConfig
 from .scenario import load_scenario
 
 __all__ = ["bench_controllers", "bench_analytic", "bench_mujoco", "main"]
-
-KINDS = ("spa", "full_rbf", "ideal", "lqr", "pid")
 
 
 def _best(fn, repeat: int) -> float:
@@ -40,8 +39,9 @@ def bench_controllers(n: int = 20000, repeat: int = 5) -> dict[str, float]:
     rng = np.random.default_rng(0)
     xs = rng.normal(size=(64, 4)) * [0.5, 1, 2, 4]
     out = {}
-    for kind in KINDS:
-        ctrl = assemble(load_scenario(None, [f"controller.kind={kind}", "controller.rbf.input_scale=auto"])).controller
+    for kind in CONTROLLERS.kinds():
+        net = issubclass(CONTROLLERS.get(kind).config, NetworkConfig)
+        ctrl = assemble(load_scenario(None, [f"controller.kind={kind}"] + ["controller.rbf.input_scale=auto"] * net)).controller
         z = ctrl.initial_state() + 0.1
 
         def loop():

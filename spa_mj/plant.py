@@ -1,8 +1,8 @@
-"""The analytic coupled motor drive (CMD), CONTROL.md §1 and §3.
+"""The analytic coupled motor drive (CMD), docs/equations.md §1 and §3.
 
 Pure math: imports NumPy only, no engine and no ODE solver.
 
-State, input and output follow the paper (CONTROL.md §1)::
+State, input and output follow the paper (docs/equations.md §1)::
 
     x = [x1, x2, x3, x4] = [theta2, theta2', theta1, theta1']   (rad, rad/s)
     u = Td                                                      (N m, drive torque)
@@ -15,7 +15,7 @@ The spring sits on the load side of the gear: its deflection is
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,8 +24,6 @@ __all__ = [
     "PAPER",
     "Plant",
     "deadzone",
-    "spring_deflection",
-    "f1",
     "f2",
     "f3",
     "f4",
@@ -66,12 +64,8 @@ class CMDParams:
     gr: float = 4.0
     k: float = 8.45
 
-    def as_dict(self) -> dict[str, float]:
-        """Return the parameters as a plain ``{name: value}`` dict."""
-        return asdict(self)
 
-
-#: The paper's parameter values (CONTROL.md §1).
+#: The paper's parameter values (docs/equations.md §1).
 PAPER = CMDParams()
 
 
@@ -104,7 +98,7 @@ class Plant:
 
 
 def deadzone(z: float, backlash: float) -> float:
-    """Dead-zone map of total width ``backlash`` (rad), CONTROL.md §1.
+    """Dead-zone map of total width ``backlash`` (rad), docs/equations.md §1.
 
     ``dz(z) = z - b/2`` for ``z > b/2``, ``z + b/2`` for ``z < -b/2`` and 0 in
     between. ``backlash = 0`` returns ``z`` unchanged.
@@ -117,18 +111,8 @@ def deadzone(z: float, backlash: float) -> float:
     return 0.0
 
 
-def spring_deflection(p: CMDParams, x1: float, x3: float) -> float:
-    """Spring deflection ``z = theta1/gr - theta2`` in rad."""
-    return x3 / p.gr - x1
-
-
-def f1(p: CMDParams, x1: float, x2: float, x3: float) -> float:
-    """Load acceleration ``x2'`` without disturbance, rad/s^2 (CONTROL.md §1)."""
-    return (-p.c12 * x2 - p.k * x1 + (p.k / p.gr) * x3) / p.Jl
-
-
 def f2(p: CMDParams, x) -> float:
-    """Drive acceleration ``x4'`` at ``u = 0``, ``d = 0``, rad/s^2 (CONTROL.md §1)."""
+    """Drive acceleration ``x4'`` at ``u = 0``, ``d = 0``, rad/s^2 (docs/equations.md §1)."""
     x1, _, x3, x4 = x
     return (-p.c11 * x4 - (p.k / p.gr**2) * x3 + (p.k / p.gr) * x1) / p.Jd
 
@@ -139,7 +123,7 @@ def f3(p: CMDParams) -> float:
 
 
 def f4(p: CMDParams) -> float:
-    """Input gain of ``y4``: ``k/(gr Jl Jd)``, rad/s^4 per N m (CONTROL.md §3).
+    """Input gain of ``y4``: ``k/(gr Jl Jd)``, rad/s^4 per N m (docs/equations.md §3).
 
     With the paper's values ``f4`` is about 1.39e4.
     """
@@ -147,7 +131,7 @@ def f4(p: CMDParams) -> float:
 
 
 def output_coefficients(p: CMDParams) -> tuple[float, float, float]:
-    """Return ``(a1, a2, a3) = (-k/Jl, -c12/Jl, k/(gr Jl))`` (CONTROL.md §3)."""
+    """Return ``(a1, a2, a3) = (-k/Jl, -c12/Jl, k/(gr Jl))`` (docs/equations.md §3)."""
     return -p.k / p.Jl, -p.c12 / p.Jl, p.k / (p.gr * p.Jl)
 
 
@@ -155,7 +139,7 @@ def output_derivatives(p: CMDParams, x) -> tuple[float, float, float, float]:
     """Output ``y`` and its first three time derivatives from the state.
 
     Computed with the model ``p`` (the *nominal* model when used by a
-    controller), CONTROL.md §3: ``y0 = x1``, ``y1 = x2``,
+    controller), docs/equations.md §3: ``y0 = x1``, ``y1 = x2``,
     ``y2 = a1 x1 + a2 x2 + a3 x3``, ``y3 = a1 x2 + a2 y2 + a3 x4``.
 
     Returns
@@ -185,7 +169,7 @@ def dynamics(
     d_load: float = 0.0,
     backlash: float = 0.0,
 ) -> np.ndarray:
-    """State derivative of the CMD, CONTROL.md §1 (frictionless).
+    """State derivative of the CMD, docs/equations.md §1 (frictionless).
 
     Parameters
     ----------
@@ -218,7 +202,7 @@ def dynamics(
 
 
 def state_matrices(p: CMDParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Linear state-space matrices ``(A, B, C, D)`` of CONTROL.md §1.
+    """Linear state-space matrices ``(A, B, C, D)`` of docs/equations.md §1.
 
     The model is linear without friction and backlash, so these are exact.
     """
@@ -237,7 +221,7 @@ def state_matrices(p: CMDParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 
 
 def flat_reference(p: CMDParams, yd) -> tuple[np.ndarray, float]:
-    """Reference state and feed-forward torque from the flat output (CONTROL.md §7).
+    """Reference state and feed-forward torque from the flat output (docs/equations.md §7).
 
     The CMD is flat in ``y = theta2``: given ``yd = (xd, xd', xd'', xd''', xd'''')``
     the model ``p`` gives the state and input that produce exactly that output::

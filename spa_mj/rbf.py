@@ -1,4 +1,4 @@
-"""Gaussian RBF layer and its input-scaling presets (CONTROL.md §5, [11]–[14]).
+"""Gaussian RBF layer and its input-scaling presets (docs/equations.md §5, paper eqs. [11]–[14]).
 
 Pure math: NumPy only.
 
@@ -19,10 +19,12 @@ import math
 
 import numpy as np
 
-__all__ = ["N_INPUTS", "PAPER_CENTERS", "PAPER_WIDTH", "RBFLayer", "auto_input_scale"]
+__all__ = ["N_INPUTS", "MAX_NODES", "PAPER_CENTERS", "PAPER_WIDTH", "RBFLayer", "auto_input_scale"]
 
 #: Dimension of the network input α = [x1, x2, x3, x4, s, s/ε, v].
 N_INPUTS = 7
+#: Most hidden nodes a scenario may ask for (docs/scenario.md, limits).
+MAX_NODES = 1000
 #: The paper's centres a = 0.1 [-2, -1.5, ..., 2].
 PAPER_CENTERS = (-0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2)
 #: The paper's width b_j = 5.
@@ -30,7 +32,7 @@ PAPER_WIDTH = 5.0
 
 
 def auto_input_scale(alpha0, width: float) -> np.ndarray:
-    """The *engaged* preset: ``σ_i = max(1, |α_i(0)| / b)`` (CONTROL.md §5).
+    """The *engaged* preset: ``σ_i = max(1, |α_i(0)| / b)`` (docs/equations.md §5).
 
     Parameters
     ----------

@@ -1,15 +1,23 @@
-"""Reference and disturbance signals (CONTROL.md §1, §2).
+"""Reference and disturbance signals (docs/equations.md §1, §2) and the disturbance kinds.
 
 Every signal is a deterministic function of time, so that an adaptive ODE
 solver and MuJoCo's RK4 stages can evaluate it at any instant (a disturbance
-is never frozen per step). Pure math: NumPy only.
+is never frozen per step). The signals themselves are pure math (NumPy only).
+
+Each disturbance kind has a config dataclass (derived from
+:class:`DisturbanceConfig`: the common keys ``kind`` and ``on``) and a factory
+``factory(sc) -> Disturbance``, registered in :data:`DISTURBANCES`.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
+
+from .registry import Registry
+from .schema import Choice, Integer, Real, Section, key, kind_key
 
 __all__ = [
     "SineReference",
@@ -18,7 +26,27 @@ __all__ = [
     "SineDisturbance",
     "StepDisturbance",
     "NoiseDisturbance",
+    "DISTURBANCES",
+    "DisturbanceConfig",
+    "NoDisturbanceConfig",
+    "SineDisturbanceConfig",
+    "StepDisturbanceConfig",
+    "NoiseDisturbanceConfig",
+    "AMPLITUDE_BOUND",
+    "FREQUENCY_BOUND",
+    "SEED_MAX",
 ]
+
+#: Largest accepted ``|amplitude|`` of a reference or disturbance (only finiteness
+#: matters: a huge value makes a diverged run, reported as such).
+AMPLITUDE_BOUND = 1e300
+#: Largest accepted frequency of a reference or disturbance, rad/s.
+FREQUENCY_BOUND = 1e6
+#: Largest accepted noise seed (the int64 range, what TOML can hold).
+SEED_MAX = 2**63 - 1
+
+#: ``disturbance.kind`` -> (config class, factory ``(sc) -> Disturbance``).
+DISTURBANCES = Registry("disturbance.kind")
 
 
 class SineReference:
@@ -160,3 +188,87 @@ class NoiseDisturbance(Disturbance):
             return self._samples[-1]
         w = pos - i
         return (1.0 - w) * self._samples[i] + w * self._samples[i + 1]
+
+
+# ------------------------------------------------------------- disturbance kinds
+
+_AMPLITUDE = Real(-AMPLITUDE_BOUND, AMPLITUDE_BOUND)
+_FREQUENCY = Real(0.0, FREQUENCY_BOUND)
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig(Section):
+    """``[disturbance]`` keys common to every kind: ``kind`` and ``on``."""
+
+    section = "disturbance"
+
+    kind: str = kind_key("", "the disturbance torque d(t) (one of the registered kinds)")
+    on: str = key(
+        "drive",
+        Choice("drive", "load"),
+        doc='shaft d acts on: "drive" (matched, enters x4\' as d/Jd) or "load" (unmatched, x2\' as d/Jl)',
+    )
+
+
+@dataclass(frozen=True)
+class NoDisturbanceConfig(DisturbanceConfig):
+    """``kind = "none"``: ``d = 0``."""
+
+    kind: str = kind_key("none", "d(t) = 0")
+
+
+@dataclass(frozen=True)
+class SineDisturbanceConfig(DisturbanceConfig):
+    """``kind = "sine"``: ``d = amplitude sin(frequency t)`` (the paper: ``sin t``)."""
+
+    kind: str = kind_key("sine", "d(t) = amplitude sin(frequency t)")
+    amplitude: float = key(1.0, _AMPLITUDE, unit="N m", doc="amplitude of d")
+    frequency: float = key(1.0, _FREQUENCY, unit="rad/s", doc="angular frequency of d")
+
+
+@dataclass(frozen=True)
+class StepDisturbanceConfig(DisturbanceConfig):
+    """``kind = "step"``: ``d = amplitude`` from ``t_start`` on."""
+
+    kind: str = kind_key("step", "d(t) = amplitude for t >= t_start, 0 before")
+    amplitude: float = key(1.0, _AMPLITUDE, unit="N m", doc="height of the step")
+    t_start: float = key(1.0, Real(0.0, 1e5), unit="s", doc="time of the step")
+
+
+@dataclass(frozen=True)
+class NoiseDisturbanceConfig(DisturbanceConfig):
+    """``kind = "noise"``: seeded Gaussian samples every ``dt``, linearly interpolated."""
+
+    kind: str = kind_key("noise", "Gaussian samples every dt, linear in between (seeded, reproducible)")
+    amplitude: float = key(1.0, Real(0.0, AMPLITUDE_BOUND), unit="N m", doc="standard deviation of the samples")
+    dt: float = key(0.01, Real(1e-9, 1e3), unit="s", doc="sample period")
+    seed: int = key(0, Integer(0, SEED_MAX), doc="seed of numpy.random.default_rng")
+
+
+def make_no_disturbance(sc) -> NoDisturbance:
+    """``d = 0`` on the configured shaft."""
+    return NoDisturbance(sc.disturbance.on)
+
+
+def make_sine_disturbance(sc) -> SineDisturbance:
+    """The sine of ``[disturbance]``."""
+    d = sc.disturbance
+    return SineDisturbance(d.amplitude, d.frequency, d.on)
+
+
+def make_step_disturbance(sc) -> StepDisturbance:
+    """The step of ``[disturbance]``."""
+    d = sc.disturbance
+    return StepDisturbance(d.amplitude, d.t_start, d.on)
+
+
+def make_noise_disturbance(sc) -> NoiseDisturbance:
+    """The noise of ``[disturbance]``, samples covering ``[0, sim.t_final]``."""
+    d = sc.disturbance
+    return NoiseDisturbance(d.amplitude, d.dt, d.seed, sc.sim.t_final, d.on)
+
+
+DISTURBANCES.register("none", NoDisturbanceConfig, make_no_disturbance)
+DISTURBANCES.register("sine", SineDisturbanceConfig, make_sine_disturbance)
+DISTURBANCES.register("step", StepDisturbanceConfig, make_step_disturbance)
+DISTURBANCES.register("noise", NoiseDisturbanceConfig, make_noise_disturbance)

@@ -1,6 +1,6 @@
 """Tracking errors, the error function ``s``, ``v`` and the network input ``α``.
 
-CONTROL.md §3 and §4 (paper eqs. [3]–[5], [10]). Pure math: no engine.
+docs/equations.md §3 and §4 (paper eqs. [3]–[5], [10]). Pure math: no engine.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def floats4(x) -> tuple[float, float, float, float]:
 
 
 def routh_hurwitz(c) -> tuple[bool, str]:
-    """Routh test of ``λ³ + c3 λ² + c2 λ + c1`` (CONTROL.md §3).
+    """Routh test of ``λ³ + c3 λ² + c2 λ + c1`` (docs/equations.md §3).
 
     Parameters
     ----------
@@ -75,7 +75,7 @@ class SurfaceState:
 
 
 class ErrorSurface:
-    """The error function of CONTROL.md §3 for one nominal model and gains.
+    """The error function of docs/equations.md §3 for one nominal model and gains.
 
     Parameters
     ----------
@@ -138,5 +138,5 @@ class ErrorSurface:
 
     @staticmethod
     def alpha(x, s: float, v: float, eps: float) -> np.ndarray:
-        """Network input ``α = [x1, x2, x3, x4, s, s/ε, v]`` (CONTROL.md §4, [10])."""
+        """Network input ``α = [x1, x2, x3, x4, s, s/ε, v]`` (docs/equations.md §4, [10])."""
         return np.array([x[0], x[1], x[2], x[3], s, s / eps, v], dtype=float)

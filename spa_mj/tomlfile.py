@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .errors import ScenarioError
 
-__all__ = ["MAX_BYTES", "MAX_DEPTH", "read_toml", "parse_toml"]
+__all__ = ["MAX_BYTES", "MAX_DEPTH", "read_toml", "parse_toml", "depth"]
 
 MAX_BYTES = 1 << 20
 """Largest accepted file, bytes (1 MiB)."""
@@ -32,7 +32,7 @@ MAX_DEPTH = 32
 """Deepest accepted nesting of tables and arrays (the top-level table is depth 1)."""
 
 
-def _depth(value) -> int:
+def depth(value) -> int:
     """Nesting depth of a parsed TOML value, computed without recursion."""
     deepest = 0
     stack = [(value, 1)]
@@ -111,7 +111,7 @@ def parse_toml(text: str, where: str) -> dict:
         raise ScenarioError(
             f"{where}: not accepted: an integer with more than {sys.get_int_max_str_digits()} digits"
         ) from None
-    if _depth(raw) > MAX_DEPTH:
+    if depth(raw) > MAX_DEPTH:
         raise ScenarioError(f"{where}: not accepted: arrays or tables nested deeper than {MAX_DEPTH}")
     return raw
 

@@ -1,12 +1,17 @@
-"""Full-weight adaptive RBF controller (Ge, Hang and Zhang 1999 style), CONTROL.md §7."""
+"""Full-weight adaptive RBF controller (Ge, Hang and Zhang 1999 style), docs/equations.md §7."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .base import Controller
+from ..schema import kind_key
+from ..surface import ErrorSurface
+from .base import CONTROLLERS, Controller
+from .network import NetworkConfig, make_layer
 
-__all__ = ["FullRBFController"]
+__all__ = ["FullRBFController", "FullRBFConfig", "make_full_rbf"]
 
 
 class FullRBFController(Controller):
@@ -48,3 +53,20 @@ class FullRBFController(Controller):
     def diagnostics(self, t, x, z):
         s, h = self._s_h(t, x)
         return s, float(h @ h)
+
+
+@dataclass(frozen=True)
+class FullRBFConfig(NetworkConfig):
+    """``[controller]`` with ``kind = "full_rbf"``: the network keys (no ``a``, no ``phi0``)."""
+
+    kind: str = kind_key("full_rbf", "adaptive RBF controller with one weight per node (baseline)")
+
+
+def make_full_rbf(sc, reference) -> FullRBFController:
+    """Build the full-weight RBF controller of ``sc``."""
+    cfg = sc.controller
+    surface = ErrorSurface(sc.nominal, cfg.c, reference)
+    return FullRBFController(surface, make_layer(sc, surface), cfg.eps, cfg.gamma, cfg.eta)
+
+
+CONTROLLERS.register("full_rbf", FullRBFConfig, make_full_rbf)

@@ -1,11 +1,14 @@
-"""The desired (ideal) controller of Theorem 1, CONTROL.md §4 ([6]–[10])."""
+"""The desired (ideal) controller of Theorem 1, docs/equations.md §4 ([6]–[10])."""
 
 from __future__ import annotations
 
-from ..surface import floats4
-from .base import EMPTY, Controller
+from dataclasses import dataclass
 
-__all__ = ["IdealController"]
+from ..schema import kind_key
+from ..surface import ErrorSurface, floats4
+from .base import CONTROLLERS, EMPTY, Controller, ControllerConfig, eps_key
+
+__all__ = ["IdealController", "IdealConfig", "make_ideal"]
 
 
 class IdealController(Controller):
@@ -28,3 +31,20 @@ class IdealController(Controller):
     def evaluate(self, t, x, z):
         _, s, v, F = self.surface.evaluate(t, floats4(x))
         return -(F + v + s / self.eps) * self._inv_f4, EMPTY
+
+
+@dataclass(frozen=True)
+class IdealConfig(ControllerConfig):
+    """``[controller]`` with ``kind = "ideal"``: ``c`` and ``eps``."""
+
+    kind: str = kind_key("ideal", "the ideal controller of Theorem 1 (exact nominal model, no network)")
+    eps: float = eps_key()
+
+
+def make_ideal(sc, reference) -> IdealController:
+    """Build the ideal controller of ``sc`` on its nominal model."""
+    cfg = sc.controller
+    return IdealController(ErrorSurface(sc.nominal, cfg.c, reference), cfg.eps)
+
+
+CONTROLLERS.register("ideal", IdealConfig, make_ideal)

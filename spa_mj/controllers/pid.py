@@ -1,15 +1,21 @@
-"""PID on the load-angle error with a filtered derivative, CONTROL.md §7."""
+"""PID on the load-angle error with a filtered derivative, docs/equations.md §7."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .base import Controller
+from ..schema import Real, key, kind_key
+from ..surface import ErrorSurface
+from .base import CONTROLLERS, Controller, ControllerConfig
 
-__all__ = ["PIDController", "DEFAULT_GAINS"]
+__all__ = ["PIDController", "PIDConfig", "make_pid", "DEFAULT_GAINS"]
 
-#: Default (kp N m/rad, ki N m/(rad s), kd N m s/rad, tau_d s); see README.
+#: Default (kp N m/rad, ki N m/(rad s), kd N m s/rad, tau_d s).
 DEFAULT_GAINS = (2.0, 1.0, 0.05, 0.002)
+
+_GAIN = Real(-1e9, 1e9)
 
 
 class PIDController(Controller):
@@ -25,10 +31,12 @@ class PIDController(Controller):
     ----------
     surface : ErrorSurface
         Supplies the reference (and ``s`` for the record).
-    kp, ki, kd, tau_d : float
-        Gains and filter time constant (``tau_d`` > 0).
+    kp, ki, kd : float
+        Gains, N m/rad, N m/(rad s), N m s/rad.
+    tau_d : float
+        Filter time constant, s (> 0).
     e0_initial : float
-        ``e0(0)`` to start the filter at.
+        ``e0(0)`` to start the filter at, rad.
     """
 
     name = "pid"
@@ -49,3 +57,24 @@ class PIDController(Controller):
         de = (e0 - zeta) / self.tau_d
         u = -(self.kp * e0 + self.ki * integ + self.kd * de)
         return u, np.array([e0, de])
+
+
+@dataclass(frozen=True)
+class PIDConfig(ControllerConfig):
+    """``[controller]`` with ``kind = "pid"``: ``kp``, ``ki``, ``kd``, ``tau_d``."""
+
+    kind: str = kind_key("pid", "PID on the load-angle error e0 = x1 - xd, filtered derivative (baseline)")
+    kp: float = key(DEFAULT_GAINS[0], _GAIN, unit="N m/rad", doc="proportional gain on e0")
+    ki: float = key(DEFAULT_GAINS[1], _GAIN, unit="N m/(rad s)", doc="integral gain on ∫e0 dt")
+    kd: float = key(DEFAULT_GAINS[2], _GAIN, unit="N m s/rad", doc="derivative gain on the filtered ė0")
+    tau_d: float = key(DEFAULT_GAINS[3], Real(1e-9, 1e3), unit="s", doc="time constant of the derivative filter")
+
+
+def make_pid(sc, reference) -> PIDController:
+    """Build the PID controller of ``sc``; its filter starts at ``e0(0)``."""
+    cfg = sc.controller
+    e00 = sc.sim.x0[0] - reference.derivatives(0.0)[0]
+    return PIDController(ErrorSurface(sc.nominal, cfg.c, reference), cfg.kp, cfg.ki, cfg.kd, cfg.tau_d, e0_initial=e00)
+
+
+CONTROLLERS.register("pid", PIDConfig, make_pid)

@@ -1,12 +1,17 @@
-"""Single-parameter adaptive (SPA) RBF controller, CONTROL.md §6 (Theorem 2, [15], [19])."""
+"""Single-parameter adaptive (SPA) RBF controller, docs/equations.md §6 (Theorem 2, [15], [19])."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .base import Controller
+from ..schema import Real, key, kind_key
+from ..surface import ErrorSurface
+from .base import CONTROLLERS, Controller
+from .network import NetworkConfig, make_layer
 
-__all__ = ["SPAController"]
+__all__ = ["SPAController", "SPAConfig", "make_spa"]
 
 
 class SPAController(Controller):
@@ -24,9 +29,9 @@ class SPAController(Controller):
     layer : RBFLayer
         Gaussian layer fed with ``α = [x1, x2, x3, x4, s, s/ε, v]``.
     eps : float
-        ``ε`` > 0 (enters only through ``α``).
+        ``ε`` > 0, s (enters only through ``α``).
     gamma, eta : float
-        ``γ`` > 0, ``η`` > 0.
+        ``γ`` > 0 (dimensionless), ``η`` > 0 (1/s).
     a : float
         Design constant ``a`` > 0 (1 reproduces the paper).
     phi0 : float
@@ -68,6 +73,21 @@ class SPAController(Controller):
     def diagnostics(self, t, x, z):
         return self._s_hh(t, x)
 
-    def equilibrium(self, s: float, hh: float) -> float:
-        """Adaptive equilibrium ``φ̂* = γ s² hᵀh / (2 a² η)`` at frozen ``s``, ``hᵀh``."""
-        return self._kg * s * s * hh / self.eta
+
+@dataclass(frozen=True)
+class SPAConfig(NetworkConfig):
+    """``[controller]`` with ``kind = "spa"``: the network keys plus ``a`` and ``phi0``."""
+
+    kind: str = kind_key("spa", "the single-parameter adaptive RBF controller (the paper's)")
+    a: float = key(1.0, Real(1e-6, 1e6), unit="1", doc="design constant a of u = -s φ̂ hᵀh/(2a²)")
+    phi0: float = key(0.0, Real(0.0, 1e12), unit="1", doc="φ̂(0), initial estimate of φ = ‖W*‖²")
+
+
+def make_spa(sc, reference) -> SPAController:
+    """Build the SPA controller of ``sc`` (its nominal model, ``[controller]``)."""
+    cfg = sc.controller
+    surface = ErrorSurface(sc.nominal, cfg.c, reference)
+    return SPAController(surface, make_layer(sc, surface), cfg.eps, cfg.gamma, cfg.eta, cfg.a, cfg.phi0)
+
+
+CONTROLLERS.register("spa", SPAConfig, make_spa)

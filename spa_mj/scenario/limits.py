@@ -1,0 +1,30 @@
+"""Work limits a scenario may ask for, checked before anything runs.
+
+Each limit bounds the work or memory of one run so that no value in range
+can make a run hang or exhaust memory; docs/scenario.md lists them.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+
+from ..rbf import MAX_NODES
+from ..tomlfile import MAX_BYTES, MAX_DEPTH
+
+__all__ = ["LIMITS", "LIMIT_DOCS"]
+
+_TABLE = {
+    "t_final": (1e5, "s", "longest sim.t_final"),
+    "record_points": (2e6, "", "record points sim.t_final / sim.record_dt"),
+    "mujoco_steps": (2e9, "", "MuJoCo steps sim.t_final / sim.timestep (checked when sim.engine = \"mujoco\")"),
+    "noise_samples": (1e7, "", "noise samples sim.t_final / disturbance.dt"),
+    "cycles": (1e4, "", "periods of the reference and of the disturbance in the run, frequency × sim.t_final / 2π"),
+    "rbf_nodes": (MAX_NODES, "", "entries of controller.rbf.centers (and of a width list)"),
+    "file_bytes": (MAX_BYTES, "bytes", "size of a scenario file"),
+    "nesting_depth": (MAX_DEPTH, "", "nesting of tables and arrays in a TOML file or --set value"),
+}
+
+#: name -> the limit (a number; read-only).
+LIMITS = MappingProxyType({name: value for name, (value, _, _) in _TABLE.items()})
+#: name -> (unit, what is limited), for the documentation.
+LIMIT_DOCS = MappingProxyType({name: (unit, doc) for name, (_, unit, doc) in _TABLE.items()})
