@@ -124,7 +124,7 @@ class Choice(Check):
 
     def __init__(self, *allowed: str):
         self.allowed = tuple(allowed)
-        self.range = " \\| ".join(f'"{a}"' for a in allowed)
+        self.range = " | ".join(f'"{a}"' for a in allowed)
 
     def __call__(self, v):
         if not isinstance(v, str) or v not in self.allowed:

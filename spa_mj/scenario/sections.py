@@ -118,8 +118,9 @@ def _table(cls: type, doc: str):
     return field(default_factory=cls, metadata={"table": cls, "doc": doc})
 
 
-def _kinded(registry, kind: str, doc: str):
-    return field(default_factory=lambda: registry.config(kind), metadata={"registry": registry, "doc": doc})
+def _kinded(registry, base: type, kind: str, doc: str):
+    return field(default_factory=lambda: registry.config(kind),
+                 metadata={"registry": registry, "base": base, "doc": doc})
 
 
 @dataclass(frozen=True)
@@ -137,8 +138,8 @@ class Scenario:
         metadata={"nominal": PlantConfig, "doc": "what the controller believes; each key defaults to [plant]'s"},
     )
     reference: ReferenceConfig = _table(ReferenceConfig, "the desired load angle xd(t)")
-    disturbance: DisturbanceConfig = _kinded(DISTURBANCES, "sine", "the torque disturbance d(t)")
-    controller: ControllerConfig = _kinded(CONTROLLERS, "spa", "the controller")
+    disturbance: DisturbanceConfig = _kinded(DISTURBANCES, DisturbanceConfig, "sine", "the torque disturbance d(t)")
+    controller: ControllerConfig = _kinded(CONTROLLERS, ControllerConfig, "spa", "the controller")
     sim: SimConfig = _table(SimConfig, "horizon, record grid, initial state, engine settings")
     source: str = field(default="<defaults>", compare=False)
 
