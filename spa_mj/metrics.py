@@ -55,9 +55,10 @@ def compute_metrics(record, t_steady: float) -> dict:
         if np.any(ss):
             out["rms_error_ss"] = _finite(math.sqrt(np.mean(e[ss] ** 2)))
             out["max_error_ss"] = _finite(np.max(np.abs(e[ss])))
-        out["iae"] = _finite(trapezoid(np.abs(e), t))
-        out["max_abs_u"] = _finite(np.max(np.abs(u)))
-        out["control_energy"] = _finite(trapezoid(u * u, t))
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported as None
+            out["iae"] = _finite(trapezoid(np.abs(e), t))
+            out["max_abs_u"] = _finite(np.max(np.abs(u)))
+            out["control_energy"] = _finite(trapezoid(u * u, t))
     adaptive = np.asarray(record.adaptive, dtype=float)
     last = adaptive[-1] if adaptive.ndim == 2 and adaptive.shape[0] > 0 and adaptive.shape[1] > 0 else None
     if last is None:
