@@ -1,0 +1,72 @@
+"""Native (numba-compiled) controllers and disturbances as MuJoCo actuator callbacks.
+
+The MuJoCo engine's Python callbacks cost several times a bare ``mj_step``.
+This package compiles the same arithmetic (:mod:`.kernels`: the error
+function with the sine reference, SPA, the full-weight network, the ideal
+controller, LQR with flatness feed-forward, PID; the disturbances none,
+sine, step, noise) into C callbacks with MuJoCo's ``mjfAct`` signature
+(:mod:`.callbacks`), which read ``mjData`` through field offsets derived and
+verified at run time (:mod:`.memory`). Each run's parameters and scratch
+live in its own ``d.userdata`` (:mod:`.layout`), so the callbacks keep no
+per-run global state and several ``MjData`` can be stepped at once
+(``mujoco.batch.Batch`` keeps each simulation's ``userdata``).
+
+Use (what the engine does; the global hooks are its business)::
+
+    from spa_mj import native
+    why = native.why_not(controller, disturbance)   # None, or one line: use Python callbacks
+    params = native.pack(controller, disturbance)
+    spec.nuserdata = params.size                     # MjSpec, before compiling
+    m = spec.compile(); d = mujoco.MjData(m)
+    run = native.install(m, d, controller, disturbance, sampled=False, params=params)
+    mujoco.set_mjcb_act_dyn(run.hooks["act_dyn"]); mujoco.set_mjcb_act_bias(run.hooks["act_bias"])
+    ... mj_step ...; run.peak_abs_u; run.nonfinite      # restore the hooks afterwards
+
+Sampled mode: ``run.hold(u_k)`` at each sample instant (``run.evaluate(t, x, z)``
+gives ``(u, z')`` from the same compiled kernel); the bias callback applies it.
+
+Importing this package imports numba (about a second); the engine should
+import it only when a run uses native callbacks.
+"""
+
+from .callbacks import SIGNATURE, NativeRun, compile_stats, install, paper_addresses, prepare
+from .kernels import SUM_COMPENSATED, arithmetic_check
+from .layout import CTRL_START, MAGIC
+from .memory import NativeError, Offsets, offsets, predicted_offsets, scan_offsets, verify_offsets
+from .specs import (
+    NativeDisturbance,
+    NativeSpec,
+    native_disturbance_for,
+    native_for,
+    pack,
+    register_controller,
+    register_disturbance,
+    why_not,
+)
+
+__all__ = [
+    "NativeError",
+    "NativeSpec",
+    "NativeDisturbance",
+    "NativeRun",
+    "SIGNATURE",
+    "SUM_COMPENSATED",
+    "MAGIC",
+    "CTRL_START",
+    "Offsets",
+    "native_for",
+    "native_disturbance_for",
+    "why_not",
+    "pack",
+    "prepare",
+    "install",
+    "paper_addresses",
+    "register_controller",
+    "register_disturbance",
+    "offsets",
+    "predicted_offsets",
+    "scan_offsets",
+    "verify_offsets",
+    "arithmetic_check",
+    "compile_stats",
+]
