@@ -37,7 +37,10 @@ BAD = [
     ("[sim]\nrecord_dt = 0.0007\n", "sim.record_dt", "whole"),
     ("[plant]\ndrive_friction = 0.1\n", "plant.drive_friction", "mujoco"),
     ("[controller]\nc = 27\n", "controller.c", "list"),
-    ("[disturbance]\nseed = 1.5\n", "disturbance.seed", "integer"),
+    ('[disturbance]\nkind = "noise"\nseed = 1.5\n', "disturbance.seed", "integer"),
+    ('[disturbance]\nkind = "noise"\nseed = -1\n', "disturbance.seed", "0"),
+    ('[controller]\nkind = "spa"\nkp = 1.0\n', "controller.kp", "unknown key"),
+    ("[plant]\nk = 1" + "0" * 400 + "\n", "plant.k", "must be"),
     ("[plant\nJd = 1\n", "", "not valid TOML"),
 ]
 
