@@ -1,4 +1,4 @@
-"""Error surface, RBF layer and controllers (CONTROL.md §3–§7) on their own."""
+"""Error surface, RBF layer and controllers (docs/equations.md §3–§7) on their own."""
 
 from __future__ import annotations
 
@@ -15,20 +15,59 @@ from .conftest import scenario
 RNG = np.random.default_rng(1234)
 
 
-def test_routh_agrees_with_roots():
+def _cubic_from_roots(r1, r2, r3):
+    """(c1, c2, c3) of (λ - r1)(λ - r2)(λ - r3) = λ³ + c3 λ² + c2 λ + c1 (Vieta)."""
+    c3 = -(r1 + r2 + r3)
+    c2 = r1 * r2 + r1 * r3 + r2 * r3
+    c1 = -(r1 * r2 * r3)
+    return float(np.real(c1)), float(np.real(c2)), float(np.real(c3))
+
+
+def test_routh_against_polynomials_built_from_known_roots():
+    """Cubics built from chosen roots: Hurwitz exactly when every chosen root has Re < 0."""
     for _ in range(500):
-        c = RNG.uniform(-5, 40, size=3)
-        ok, reason = routh_hurwitz(c)
-        roots = np.roots([1.0, c[2], c[1], c[0]])
-        assert ok == bool(np.all(roots.real < 0)), (c, reason, roots)
-    assert routh_hurwitz([27, 27, 9])[0]
+        if RNG.random() < 0.5:  # three real roots
+            roots = RNG.uniform(-10, 3, size=3)
+        else:  # a real root and a complex pair
+            re, im = RNG.uniform(-10, 3, size=2)
+            roots = np.array([RNG.uniform(-10, 3), re + 1j * abs(im), re - 1j * abs(im)])
+        if np.min(np.abs(roots.real)) < 1e-3:
+            continue  # too close to the boundary for a float verdict
+        ok, reason = routh_hurwitz(_cubic_from_roots(*roots))
+        assert ok == bool(np.all(roots.real < 0)), (roots, reason)
+    # the paper's gains are (λ + 3)³
+    assert _cubic_from_roots(-3, -3, -3) == (27.0, 27.0, 9.0)
+    assert routh_hurwitz([27, 27, 9]) == (True, "c1 > 0, c3 > 0, c3*c2 > c1")
     ok, reason = routh_hurwitz([27, 1, 1])
     assert not ok and "c3*c2 > c1" in reason
 
 
-def test_paper_gains_triple_root_at_minus_three():
-    roots = np.roots([1.0, 9.0, 27.0, 27.0])
-    np.testing.assert_allclose(roots, -3.0, atol=1e-4)  # a triple root is ill-conditioned
+def test_routh_at_the_imaginary_axis():
+    """(λ + p)(λ² + q) = λ³ + p λ² + q λ + p q has roots ±i√q: the boundary c3 c2 = c1 is not Hurwitz,
+    and moving c1 by a relative 1e-6 to either side gives the strict verdicts."""
+    for p, q in [(9.0, 27.0), (0.5, 100.0), (40.0, 0.3)]:
+        c1 = p * q
+        assert not routh_hurwitz([c1, q, p])[0]
+        assert routh_hurwitz([c1 * (1 - 1e-6), q, p])[0]
+        assert not routh_hurwitz([c1 * (1 + 1e-6), q, p])[0]
+
+
+def test_routh_against_lyapunov():
+    """A companion matrix is Hurwitz iff Aᵀ P + P A = -I has a positive definite solution P."""
+    from scipy.linalg import solve_continuous_lyapunov
+
+    for _ in range(300):
+        c = RNG.uniform(-5, 40, size=3)
+        A = np.array([[0, 1, 0], [0, 0, 1], [-c[0], -c[1], -c[2]]])
+        try:
+            P = solve_continuous_lyapunov(A.T, -np.eye(3))
+            lyap = bool(np.all(np.linalg.eigvalsh(0.5 * (P + P.T)) > 0))
+        except np.linalg.LinAlgError:  # eigenvalues symmetric about the axis: not Hurwitz
+            lyap = False
+        ok, reason = routh_hurwitz(c)
+        if abs(c[2] * c[1] - c[0]) < 1e-6 * max(1.0, abs(c[0])):
+            continue
+        assert ok == lyap, (c, reason)
 
 
 def test_surface_fast_path_equals_slow_path():
@@ -64,7 +103,7 @@ def test_auto_scale_puts_initial_input_within_one_width():
     x0 = np.array(sc.sim.x0)
     _, s0, v0, _ = ctrl.surface.evaluate(0.0, x0)
     alpha0 = ErrorSurface.alpha(x0, s0, v0, sc.controller.eps)
-    assert s0 == pytest.approx(-117, abs=1)  # CONTROL.md §5
+    assert s0 == pytest.approx(-117, abs=1)  # docs/equations.md §5
     at = ctrl.layer.scaled(alpha0)
     assert np.all(np.abs(at) <= 5.0 + 1e-12)
     assert np.all(ctrl.layer.input_scale >= 1.0)
@@ -75,7 +114,7 @@ def test_auto_scale_puts_initial_input_within_one_width():
 
 
 def test_spa_formulas():
-    """u and φ̂' of CONTROL.md §6 computed by hand from h_direct."""
+    """u and φ̂' of docs/equations.md §6 computed by hand from h_direct."""
     sc = scenario("controller.rbf.input_scale=auto", "controller.a=0.7", "controller.gamma=3", "controller.eta=2")
     ctrl = assemble(sc).controller
     for _ in range(10):
@@ -116,12 +155,36 @@ def test_ideal_gives_first_order_surface():
         assert st.F + st.v + ctrl.surface.f4 * u == pytest.approx(-st.s / 0.05, rel=1e-9, abs=1e-8)
 
 
-def test_lqr_closed_loop_is_hurwitz():
-    ctrl = assemble(scenario("controller.kind=lqr")).controller
-    A, B, _, _ = plant.state_matrices(plant.PAPER)
-    ev = np.linalg.eigvals(A - B @ ctrl.K[None, :])
-    assert np.all(ev.real < 0)
-    np.testing.assert_allclose(np.sort_complex(ev), np.sort_complex(ctrl.closed_loop_poles))
+def test_lqr_gain_is_the_riccati_optimum():
+    """K = R⁻¹ Bᵀ P with P the stabilizing solution of the Riccati equation (SciPy's solver,
+    independent of python-control), and the cost of u = -K x from x0 equals x0ᵀ P x0 (the
+    closed-loop Lyapunov equation)."""
+    from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
+
+    for q, r in [(None, None), ((100.0, 0.0, 1.0, 0.0), 0.01)]:
+        sets = ["controller.kind=lqr"]
+        if q is not None:
+            sets += [f"controller.lqr_q={list(q)}", f"controller.lqr_r={r}"]
+        sc = scenario(*sets)
+        ctrl = assemble(sc).controller
+        Q, R = np.diag(sc.controller.lqr_q), np.array([[sc.controller.lqr_r]])
+        A, B, _, _ = plant.state_matrices(plant.PAPER)
+        P = solve_continuous_are(A, B, Q, R)
+        K = np.linalg.solve(R, B.T @ P).ravel()
+        np.testing.assert_allclose(ctrl.K, K, rtol=1e-6, atol=1e-9 * np.abs(K).max())
+        Acl = A - B @ ctrl.K[None, :]
+        assert np.all(np.linalg.eigvals(Acl).real < 0)
+        # cost matrix of the closed loop: Aclᵀ S + S Acl = -(Q + Kᵀ R K); optimal: S = P
+        S = solve_continuous_lyapunov(Acl.T, -(Q + np.outer(ctrl.K, ctrl.K) * R[0, 0]))
+        np.testing.assert_allclose(S, P, rtol=1e-6, atol=1e-9 * np.abs(P).max())
+
+
+def test_lqr_weights_without_a_stabilizing_gain_are_refused():
+    """No weight on any angle leaves the rigid-body pole at 0: the scenario is refused."""
+    from spa_mj.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"controller.kind = 'lqr' cannot be built from .*controller.lqr_q"):
+        scenario("controller.kind=lqr", "controller.lqr_q=[0, 0, 0, 0]")
 
 
 def test_pid_default_closed_loop_is_stable():

@@ -1,4 +1,4 @@
-"""The analytic CMD against the closed forms of CONTROL.md §1 and §3."""
+"""The analytic CMD against the closed forms of docs/equations.md §1 and §3."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def test_relative_degree_four_and_f4(p):
 
 
 def test_paper_eigenvalues():
-    """One zero (rigid body), a slow real mode and the torsional pair (CONTROL.md §1)."""
+    """One zero (rigid body), a slow real mode and the torsional pair (docs/equations.md §1)."""
     A, *_ = plant.state_matrices(plant.PAPER)
     ev = np.sort_complex(np.linalg.eigvals(A))
     assert np.min(np.abs(ev)) < 1e-9
