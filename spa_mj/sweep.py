@@ -72,23 +72,17 @@ def point_id(scenario) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
-def _toml(v) -> str:
-    """A TOML value as ``--set`` reads it (inline tables for dicts)."""
+def _show(v) -> str:
+    """A value as it reads in a sweep file (TOML-like), for messages."""
     if isinstance(v, bool):
         return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
     if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a valid TOML basic string
+        return json.dumps(v)
     if isinstance(v, list):
-        return "[" + ", ".join(_toml(e) for e in v) + "]"
+        return "[" + ", ".join(_show(e) for e in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml(e)}" for k, e in v.items()) + "}"
-    if hasattr(v, "isoformat"):  # TOML dates and times
-        return v.isoformat()
-    raise ScenarioError(f"cannot use {type(v).__name__} {v!r} as a value")
+        return "{" + ", ".join(f"{k} = {_show(e)}" for k, e in v.items()) + "}"
+    return str(v)
 
 
 def _brief_value(v) -> str:
@@ -97,7 +91,7 @@ def _brief_value(v) -> str:
 
 
 def _brief(point: dict) -> str:
-    text = ", ".join(f"{k}={_toml(v)}" for k, v in point.items())
+    text = ", ".join(f"{k}={_show(v)}" for k, v in point.items())
     return text if len(text) <= 120 else text[:117] + "..."
 
 
@@ -188,7 +182,7 @@ def load_sweep(path: str | Path) -> list[tuple[dict, object]]:
     where = str(base_path) if base_path else "<defaults>"
     out = []
     for i, point in enumerate(points):
-        overrides = [f"{k}={_toml(v)}" for k, v in {**fixed, **point}.items()]
+        overrides = [*fixed.items(), *point.items()]  # parsed (key, value) pairs, applied in order
         try:
             sc = scenario_from_dict(base_raw, where, overrides)
             check_supported(sc)

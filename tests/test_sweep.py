@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -205,3 +206,35 @@ def test_study_folder_is_protected_and_claimed(tmp_path, capsys):
     assert cli.main(["sweep", str(f), "--out", str(out)]) == 2
     assert "notes.txt" in capsys.readouterr().err
     assert (out / "runs" / "notes.txt").read_text() == "mine"
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name,n", [("comparisons/controllers.toml", 10), ("robustness/mismatch.toml", 16),
+                                    ("robustness/backlash_friction.toml", 9)])
+def test_shipped_studies_load(name, n):
+    """The studies in experiments/ resolve (from any working directory), every point valid."""
+    pts = load_sweep(REPO / "experiments" / name)
+    assert len(pts) == n and len({point_id(sc) for _, sc in pts}) == n
+
+
+def test_whole_section_values_give_each_controller_its_own_keys(tmp_path):
+    """A grid over whole [controller] tables: each point is exactly that table over the
+    base, with the kind's defaults for the keys it leaves out."""
+    pts = load_sweep(REPO / "experiments" / "comparisons" / "controllers.toml")
+    kinds = [sc.controller.kind for _, sc in pts]
+    assert kinds == [k for k in ("spa", "full_rbf", "ideal", "lqr", "pid") for _ in range(2)]
+    spa, full = pts[0][1].controller, pts[2][1].controller
+    for cfg in (spa, full):
+        assert (cfg.eps, cfg.gamma, cfg.eta, cfg.rbf.input_scale) == (0.1, 10.0, 10.0, "auto")
+    assert pts[4][1].controller.eps == 0.1 and not hasattr(pts[4][1].controller, "gamma")
+    assert not hasattr(pts[6][1].controller, "eps")
+    f = _write(tmp_path, SHORT + '[grid]\n"controller" = [{kind = "lqr", lqr_r = 2.0}, {kind = "pid", kp = 40.0}]\n')
+    rows = run_sweep(f, tmp_path / "out", executor="serial", **QUIET)
+    assert [r["status"] for r in rows] == ["ok", "ok"] and rows[0]["iae"] != rows[1]["iae"]
+    assert rows[0]["controller"] == {"kind": "lqr", "lqr_r": 2.0}
+    assert '"{""kind"": ""lqr"", ""lqr_r"": 2.0}"' in (tmp_path / "out" / "summary.csv").read_text(encoding="utf-8")
+    bad = _write(tmp_path, SHORT + '[grid]\n"controller" = [{kind = "lqr", kp = 2.0}]\n', "bad.toml")
+    with pytest.raises(ScenarioError, match="controller.kp"):
+        load_sweep(bad)
