@@ -60,7 +60,7 @@ class LQRController(Controller):
         self.closed_loop_poles = np.linalg.eigvals(A - B @ self.K[None, :])
         worst = float(np.max(self.closed_loop_poles.real))
         scale = max(1.0, float(np.max(np.abs(self.closed_loop_poles))))
-        if not np.all(np.isfinite(self.K)) or not worst < -1e-9 * scale:
+        if not np.all(np.isfinite(self.K)) or not worst < -1e-12 * scale:  # 0 to rounding: marginal
             raise ValueError(
                 f"the LQR gain does not make the nominal closed loop Hurwitz "
                 f"(largest real part of a pole: {worst:.3g} 1/s)"

@@ -156,8 +156,7 @@ def _build(cls, items: _Flat, prefix: str, where: str, kind: str | None = None, 
         dotted = f"{prefix}.{rel}"
         f = fields.get(head)
         if f is None or (kind is not None and head == "kind"):
-            raise ScenarioError(_unknown(origin, f"{prefix}.{head}" if rest else dotted, prefix, fields,
-                                         kind, registry, kind_origin))
+            raise ScenarioError(_unknown(origin, dotted, prefix, fields, kind, registry, kind_origin))
         if is_subsection(f):
             if rest:
                 subs.setdefault(head, {})[rest] = (v, origin)
