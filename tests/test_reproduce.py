@@ -21,3 +21,30 @@ def test_reproduce_quick_writes_report(tmp_path, capsys):
         assert (out / r["name"] / "metrics.json").exists()
     report = (out / "report.md").read_text()
     assert "run1_engaged" in report and "Claims" in report
+
+
+def test_reproduce_survives_a_diverged_run(tmp_path, monkeypatch, capsys):
+    """A run that diverges (here at t = 0: x0 = 0.5 rad beyond a 0.1 bound) is a result:
+    the folder is complete, the report marks it and says which claims it leaves
+    unmeasured, summary.json holds nulls (never NaN), and the exit status is 1."""
+    from spa_mj import reproduce as rp
+
+    runs = (rp.RUNS[2], rp.Run("blowup", "forced to diverge", 0.1, 10.0, 10.0, "auto",
+                               extra=("sim.divergence_bound=0.1",)))
+    monkeypatch.setattr(rp, "RUNS", runs)
+    out = tmp_path / "rep"
+    assert cli.main(["reproduce", "--quick", "--out", str(out)]) == 1
+    assert "DIVERGED   blowup" in capsys.readouterr().out
+    def no_nan(name):
+        raise AssertionError(f"{name} in summary.json")
+
+    rows = json.loads((out / "summary.json").read_text(encoding="utf-8"), parse_constant=no_nan)
+    by = {r["name"]: r for r in rows}
+    assert by["blowup"]["diverged"] is True and by["blowup"]["rms_error_ss"] is None
+    assert by["run1_engaged"]["diverged"] is False and by["run1_engaged"]["rms_error_ss"] > 0
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "| blowup |" in report and "diverged (t = " in report and "Diverged: blowup at t = " in report
+    assert "not measured (run2_engaged not run)" in report
+    assert "not measured (run1_literal, run2_literal not run)" in report
+    assert (out / "paper_figs_3_to_6.png").stat().st_size > 0 and (out / "blowup" / "metrics.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
