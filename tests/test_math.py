@@ -185,6 +185,9 @@ def test_lqr_weights_without_a_stabilizing_gain_are_refused():
 
     with pytest.raises(ScenarioError, match=r"controller.kind = 'lqr' cannot be built from .*controller.lqr_q"):
         scenario("controller.kind=lqr", "controller.lqr_q=[0, 0, 0, 0]")
+    # the Riccati solver itself fails (Hamiltonian eigenvalues on the axis): one line, not a traceback
+    with pytest.raises(ScenarioError, match=r"^--set controller.lqr_q: .*LinAlgError"):
+        scenario("controller.kind=lqr", "controller.lqr_q=[0, 0, 0, 1e-3]", "controller.lqr_r=1e12")
 
 
 def test_pid_default_closed_loop_is_stable():

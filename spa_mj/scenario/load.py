@@ -348,10 +348,11 @@ def _trial_controller(sc: Scenario, at) -> None:
     try:
         factory(sc, sc.reference.signal())
     except (ArithmeticError, ValueError) as exc:  # LinAlgError is a ValueError
-        keys = ", ".join(f"controller.{f.name}" for f in keys_of(type(sc.controller)) if f.name != "kind")
+        names = [f"controller.{f.name}" for f in keys_of(type(sc.controller)) if f.name != "kind"]
+        keys = ", ".join(names)
         msg = (str(exc).strip().splitlines() or [exc.__class__.__name__])[0]
         raise ScenarioError(
-            f"{at('controller.kind')}: controller.kind = '{kind}' cannot be built from {keys}: "
+            f"{at(*names, 'controller.kind')}: controller.kind = '{kind}' cannot be built from {keys}: "
             f"{exc.__class__.__name__}: {msg}"
         ) from None
 
