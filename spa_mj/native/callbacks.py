@@ -269,8 +269,8 @@ def _check_model(m, n_z, sampled, params):
     dyn = m.actuator_dyntype[motor]
     if int(m.actuator_actnum[motor]) != want_act or (dyn != (user if want_act else none)):
         raise NativeError(
-            f"actuator 'motor' has actdim {int(m.actuator_actnum[motor])}, dyntype {int(dyn)}; "
-            f"this run needs actdim {want_act} with dyntype {'user' if want_act else 'none'}"
+            f"actuator 'motor' has actdim {int(m.actuator_actnum[motor])}, {mujoco.mjtDyn(int(dyn)).name}; "
+            f"this run needs actdim {want_act} with {'mjDYN_USER' if want_act else 'mjDYN_NONE'}"
         )
     if m.actuator_dyntype[dist] != none:
         raise NativeError("actuator 'disturbance' must have dyntype none")

@@ -1,0 +1,486 @@
+"""The native (numba) callbacks compute what the Python objects compute, safely.
+
+(a) every kernel against the Python object's ``evaluate`` / ``value`` over
+    seeded random states: bit for bit, except the full-weight network's
+    ``np.exp`` (NumPy's SIMD exponential on AVX-512 machines, 1 ulp from the C
+    library's), checked bit for bit against the same formula with the C
+    library's ``exp`` and within a derived rounding bound against NumPy;
+(b) short MuJoCo runs with the native callbacks against the same runs with
+    Python callbacks that do what the engine's do (one evaluation per
+    integrator stage): Euler and RK4, every controller, continuous mode, and
+    sampled mode;
+(c) the mjData offsets: a wrong or out-of-range offset is refused with a
+    clear error, a model not built for the run is refused, a cleared
+    ``userdata`` makes the callbacks return NaN (a visible divergence);
+(d) per-run state lives in each MjData: two MjData of different parameters
+    stepped alternately, and a ``mujoco.batch.Batch`` on two threads, give the
+    same trajectories as each run alone.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import types
+
+import mujoco
+import numpy as np
+import pytest
+
+from spa_mj import native
+from spa_mj.controllers import FullRBFController, IdealController, LQRController, PIDController, SPAController
+from spa_mj.engines.mujoco.model import build_spec, paper_indices, set_state, state_from_data
+from spa_mj.native import kernels as K
+from spa_mj.native import layout as L
+from spa_mj.plant import PAPER, CMDParams, Plant
+from spa_mj.rbf import PAPER_CENTERS, RBFLayer
+from spa_mj.signals import NoDisturbance, NoiseDisturbance, SineDisturbance, SineReference, StepDisturbance
+from spa_mj.surface import ErrorSurface
+
+EPS = np.finfo(float).eps
+X_SCALE = np.array([0.5, 2.0, 3.0, 20.0])  # rad, rad/s, rad, rad/s: the size of a transient
+NOMINAL = CMDParams(Jd=0.0005, Jl=0.3, c11=0.005, c12=0.04, gr=4.0, k=9.0)  # a mismatched model
+SCALE = [1.0, 2.0, 1.5, 30.0, 100.0, 1000.0, 3000.0]  # a non-trivial input scaling σ
+
+
+def _surface(nominal=PAPER, ref=None):
+    return ErrorSurface(nominal, (27.0, 27.0, 9.0), ref or SineReference(0.7, 1.3))
+
+
+def _controllers():
+    """One of each shipped kind, with non-default parameters (a != 1, φ̂(0) != 0, scaled input)."""
+    s = _surface(NOMINAL)
+    layer = RBFLayer(PAPER_CENTERS, 5.0, SCALE)
+    return {
+        "spa": SPAController(s, layer, 0.05, 40.0, 5.0, 1.3, 0.2),
+        "spa_literal": SPAController(_surface(), RBFLayer(PAPER_CENTERS, 5.0), 0.1, 10.0, 10.0),
+        "spa_81": SPAController(s, RBFLayer(np.linspace(-2, 2, 81), np.linspace(3, 6, 81), SCALE), 0.05, 40.0, 5.0),
+        "full_rbf": FullRBFController(s, layer, 0.05, 40.0, 5.0),
+        "full_rbf_81": FullRBFController(s, RBFLayer(np.linspace(-2, 2, 81), 5.0, SCALE), 0.05, 40.0, 5.0),
+        "ideal": IdealController(s, 0.1),
+        "lqr": LQRController(s),
+        "pid": PIDController(s, 2.0, 1.0, 0.05, 0.002, 0.1),
+    }
+
+
+def _block(controller):
+    p = native.pack(controller, NoDisturbance())
+    c0 = int(p[L.H_CTRL])
+    return native.native_for(controller), p[c0 : c0 + int(p[L.H_NCTRL])].copy()
+
+
+def _states(seed, n, n_z):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        yield rng.uniform(0.0, 20.0), rng.standard_normal(4) * X_SCALE, rng.standard_normal(n_z)
+
+
+# ------------------------------------------------------------------ (a) kernels
+
+
+@pytest.mark.parametrize("name", ["spa", "spa_literal", "spa_81", "ideal", "lqr", "pid"])
+def test_kernel_bit_identical_to_python(name):
+    c = _controllers()[name]
+    spec, block = _block(c)
+    for t, x, z in _states(1, 300, c.n_z):
+        u, zdot = c.evaluate(t, x, z)
+        zn = np.zeros(c.n_z)
+        un = spec.kernel(block, t, *x, z, zn)
+        assert un == u, (t, x, z)
+        assert np.array_equal(zn, np.asarray(zdot, dtype=float)), (t, x, z)
+
+
+@pytest.mark.parametrize("name", ["full_rbf", "full_rbf_81"])
+def test_full_rbf_kernel(name):
+    """Bit for bit with the C library's exp; within the rounding bound of NumPy's SIMD exp.
+
+    NumPy's array exp may differ from the C library's by one ulp per h_j
+    (relative eps). The dot product then differs by at most eps Σ|W_j h_j|
+    from h, plus the different roundings of the m partial sums: (m + 1) eps
+    Σ|W_j h_j| in all; z'_j = (-γ s) h_j - η W_j by at most
+    2 eps (|γ s h_j| + |η W_j|).
+    """
+    c = _controllers()[name]
+    spec, block = _block(c)
+    lay = c.layer
+    for t, x, z in _states(2, 300, c.n_z):
+        s, alpha = c.surface.s_alpha(t, x, c.eps)
+        s1, s2 = lay._sums(alpha)
+        h = np.array([math.exp(a) for a in (lay._k * (s2 + lay._lin * s1 + lay._const)).tolist()])
+        zn = np.zeros(c.n_z)
+        un = spec.kernel(block, t, *x, z, zn)
+        assert un == float(z @ h)
+        assert np.array_equal(zn, -c.gamma * s * h - c.eta * z)
+        u, zdot = c.evaluate(t, x, z)
+        assert abs(un - u) <= (lay.m + 1) * EPS * np.sum(np.abs(z * h))
+        assert np.all(np.abs(zn - zdot) <= 2 * EPS * (np.abs(c.gamma * s * h) + np.abs(c.eta * z)))
+
+
+def _cpython312_sum(values):
+    """CPython 3.12's float ``sum([...])`` (start 0): Neumaier's compensated sum."""
+    f = 0 + values[0]
+    c = 0.0
+    for x in values[1:]:
+        t = f + x
+        c += (f - t) + x if abs(f) >= abs(x) else (x - t) + f
+        f = t
+    return f + c if c and math.isfinite(c) else f
+
+
+@pytest.mark.parametrize("compensated", [False, True])
+def test_hth_summation_modes(compensated):
+    """Both summation orders of ``sum`` (<= 3.11 left to right, >= 3.12 Neumaier), the
+    one of the running interpreter against ``sum`` itself."""
+    rng = np.random.default_rng(3)
+    m = 81
+    for _ in range(200):
+        p = np.concatenate([-rng.uniform(0.01, 1, m), rng.uniform(-4, 4, m), rng.uniform(0, 30, m)])
+        s1, s2 = rng.normal(0, 3), rng.uniform(0, 40)
+        terms = [math.exp(p[j] * (s2 + p[m + j] * s1 + p[2 * m + j])) for j in range(m)]
+        expect = _cpython312_sum(terms) if compensated else _left_to_right(terms)
+        assert K.hth_terms(p, 0, m, s1, s2, compensated) == expect
+        if compensated == (sys.version_info >= (3, 12)):
+            assert K.hth_terms(p, 0, m, s1, s2, compensated) == sum(terms)
+
+
+def _left_to_right(values):
+    acc = 0.0
+    for v in values:
+        acc += v
+    return acc
+
+
+@pytest.mark.parametrize(
+    "dist",
+    [NoDisturbance(), SineDisturbance(0.3, 3.0), StepDisturbance(1.5, 0.7), NoiseDisturbance(0.5, 0.01, 3, 2.0)],
+    ids=lambda d: d.kind,
+)
+def test_disturbance_kernels_bit_identical(dist):
+    dspec = native.native_disturbance_for(dist)
+    q = np.asarray(dspec.pack(dist), dtype=float)
+    rng = np.random.default_rng(4)
+    edges = [0.0, -1.0, 0.7, np.nextafter(0.7, 0), 0.01, 0.02, 1.99, 2.0, 2.01, 2.02, 2.03, 5.0, 1e300]
+    for t in np.concatenate([rng.uniform(-0.5, 2.5, 400), edges]):
+        assert dspec.kernel(q, float(t)) == dist.value(float(t)), t
+
+
+def test_lookup_and_why_not():
+    c = _controllers()["spa"]
+    assert native.native_for(c).kind == "spa"
+    assert native.why_not(c, SineDisturbance()) is None
+
+    class Custom(SPAController):
+        pass
+
+    sub = Custom(c.surface, c.layer, 0.1, 1.0, 1.0)
+    assert native.native_for(sub) is None
+    assert "Custom" in native.why_not(sub, SineDisturbance())
+
+    class Ref(SineReference):
+        pass
+
+    odd = SPAController(_surface(ref=Ref(1.0, 1.0)), c.layer, 0.1, 1.0, 1.0)
+    assert native.native_for(odd) is None and "reference" in native.why_not(odd, NoDisturbance())
+    with pytest.raises(ValueError, match="reference"):
+        native.pack(odd, NoDisturbance())
+
+
+# ------------------------------------------------------------- MuJoCo helpers
+
+
+def _model(controller, dist, integrator, n_act, h=1e-5):
+    p = native.pack(controller, dist)
+    spec = build_spec(Plant(PAPER), types.SimpleNamespace(timestep=h, integrator=integrator), n_act, dist.on)
+    spec.nuserdata = p.size
+    m = spec.compile()
+    return m, p
+
+
+class _PythonStages:
+    """Python callbacks with the MuJoCo engine's stage semantics (one evaluation per
+    integrator stage in act_dyn, u kept for act_bias; act_bias evaluates when n_z = 0;
+    a held u in sampled mode), recording every evaluated u."""
+
+    def __init__(self, m, d, controller, dist, sampled=False):
+        self.ev, self.dv, self.d = controller.evaluate, dist.value, d
+        self.motor = m.actuator("motor").id
+        self.idx = paper_indices(m)
+        self.nz = controller.n_z
+        adr = int(m.actuator_actadr[self.motor])
+        self.z = d.act[adr : adr + self.nz]
+        self.act_dot = d.act_dot[adr : adr + self.nz]
+        self.x = np.zeros(4)
+        self.u = 0.0
+        self.us = []
+        self.sampled = sampled
+
+    def _stage(self, t):
+        ql, vl, qd, vd = self.idx
+        d = self.d
+        self.x[:] = (d.qpos[ql], d.qvel[vl], d.qpos[qd], d.qvel[vd])
+        u, zdot = self.ev(t, self.x, self.z)
+        self.us.append(u)
+        return u, zdot
+
+    def act_dyn(self, m, d, i):
+        self.u, zdot = self._stage(d.time)
+        self.act_dot[:] = zdot
+        return zdot[0]
+
+    def act_bias(self, m, d, i):
+        if i != self.motor:
+            return self.dv(d.time)
+        if self.sampled or self.nz:
+            return self.u
+        self.u = self._stage(d.time)[0]
+        return self.u
+
+    def hooks(self):
+        if self.nz and not self.sampled:
+            return {"act_dyn": self.act_dyn, "act_bias": self.act_bias}
+        return {"act_bias": self.act_bias}
+
+
+def _stepped(hooks, fn):
+    """Run ``fn()`` with ``hooks`` installed; restore the previous hooks."""
+    old = {k: getattr(mujoco, f"get_mjcb_{k}")() for k in ("act_dyn", "act_bias")}
+    try:
+        for k in ("act_dyn", "act_bias"):
+            getattr(mujoco, f"set_mjcb_{k}")(hooks.get(k))
+        return fn()
+    finally:
+        for k, f in old.items():
+            getattr(mujoco, f"set_mjcb_{k}")(f)
+
+
+X0 = [0.2, 0.0, 0.0, 0.0]
+
+
+def _continuous(controller, dist, integrator, nstep, use_native, x0=X0):
+    m, p = _model(controller, dist, integrator, controller.n_z)
+    d = mujoco.MjData(m)
+    set_state(m, d, x0)
+    adr = int(m.actuator_actadr[m.actuator("motor").id])
+    d.act[adr : adr + controller.n_z] = controller.initial_state()
+    if use_native:
+        run = native.install(m, d, controller, dist, params=p)
+        hooks = run.hooks
+    else:
+        run = _PythonStages(m, d, controller, dist)
+        hooks = run.hooks()
+    _stepped(hooks, lambda: mujoco.mj_step(m, d, nstep=nstep))
+    return state_from_data(m, d), d.act.copy(), run
+
+
+# --------------------------------------------------------- (b) MuJoCo runs
+
+
+@pytest.mark.parametrize("integrator, nstep", [("Euler", 10_000), ("RK4", 5_000)])
+@pytest.mark.parametrize("name", ["spa", "full_rbf", "ideal", "lqr", "pid"])
+def test_mujoco_native_matches_python_callbacks(name, integrator, nstep):
+    """0.1 s (Euler) / 0.05 s (RK4) at h = 1e-5 with d = 0.3 sin 3t: max |Δx| <= 1e-12;
+    exactly 0 where the kernel is bit-identical. The native peak |u| is the largest
+    |u| of the Python evaluations, over the same number of stages (4 per RK4 step)."""
+    c = _controllers()[name]
+    dist = SineDisturbance(0.3, 3.0)
+    xp, zp, py = _continuous(c, dist, integrator, nstep, False)
+    xn, zn, run = _continuous(c, dist, integrator, nstep, True)
+    assert np.all(np.isfinite(xn)) and np.abs(xn - X0).max() > 1e-6  # the run moved
+    dx = np.max(np.abs(xn - xp))
+    assert dx <= 1e-12
+    stages = 4 if integrator == "RK4" else 1
+    assert run.evaluations == len(py.us) == stages * nstep
+    assert run.nonfinite == (0, pytest.approx(math.nan, nan_ok=True))
+    if name != "full_rbf":
+        assert dx == 0.0 and np.array_equal(zn, zp)
+        assert run.peak_abs_u == max(abs(u) for u in py.us)
+    else:
+        assert run.peak_abs_u == pytest.approx(max(abs(u) for u in py.us), rel=1e-12)
+
+
+@pytest.mark.parametrize("dist", [StepDisturbance(2.0, 0.004), NoiseDisturbance(0.5, 0.001, 7, 0.05)],
+                         ids=lambda d: d.kind)
+def test_mujoco_disturbance_kinds_and_load_shaft(dist):
+    """Step and noise disturbances, on the load shaft, RK4 (stage times t + h/2): identical."""
+    dist.on = "load"
+    c = _controllers()["spa"]
+    xp, _, _ = _continuous(c, dist, "RK4", 2_000, False)
+    xn, _, _ = _continuous(c, dist, "RK4", 2_000, True)
+    assert np.array_equal(xn, xp)
+
+
+@pytest.mark.parametrize("name", ["spa", "pid"])
+def test_mujoco_sampled_mode(name):
+    """Zero-order hold at T = 1 ms (100 steps, RK4): u_k, z_{k+1} = z_k + T z'_k from the
+    compiled kernel through NativeRun.evaluate/hold, against the Python object."""
+    c = _controllers()[name]
+    dist = SineDisturbance(0.3, 3.0)
+    h, n_ctrl, n_samples = 1e-5, 100, 20
+    out = []
+    for use_native in (False, True):
+        m, p = _model(c, dist, "RK4", 0)
+        d = mujoco.MjData(m)
+        set_state(m, d, X0)
+        if use_native:
+            run = native.install(m, d, c, dist, sampled=True, params=p)
+            hooks = run.hooks
+            assert set(hooks) == {"act_bias"}
+        else:
+            loop = _PythonStages(m, d, c, dist, sampled=True)
+            hooks = loop.hooks()
+        z = np.asarray(c.initial_state(), dtype=float)
+        us = []
+
+        def go():
+            nonlocal z
+            for k in range(n_samples):
+                d.time = k * n_ctrl * h
+                x = state_from_data(m, d)
+                u, zdot = run.evaluate(d.time, x, z) if use_native else c.evaluate(d.time, x, z)
+                if use_native:
+                    run.hold(u)
+                else:
+                    loop.u = u
+                us.append(u)
+                z = z + n_ctrl * h * np.asarray(zdot, dtype=float)
+                mujoco.mj_step(m, d, nstep=n_ctrl)
+
+        _stepped(hooks, go)
+        out.append((state_from_data(m, d), z, us))
+        if use_native:
+            assert run.peak_abs_u == max(abs(u) for u in us)
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+    assert out[0][2] == out[1][2]
+
+
+# ----------------------------------------------------- (c) offsets and refusal
+
+
+def _installed_pair():
+    c = _controllers()["spa"]
+    dist = SineDisturbance()
+    m, p = _model(c, dist, "Euler", 1)
+    return m, mujoco.MjData(m), c, dist, p
+
+
+def _copy(offs, **changes):
+    out = native.Offsets(offs)
+    out.sizeof_data, out.sizeof_model_prefix = offs.sizeof_data, offs.sizeof_model_prefix
+    out.update(changes)
+    return out
+
+
+def test_offsets_predicted_scanned_and_verified():
+    m, d, *_ = _installed_pair()
+    pred = native.predicted_offsets()
+    assert native.scan_offsets(d, pred) == pred
+    offs = native.offsets(m, d)
+    native.verify_offsets(m, d, offs)
+    assert offs["qvel"] == offs["qpos"] + 8  # adjacent pointer fields in mjData
+    assert d.time == 0.0  # the time sentinel was restored
+
+
+@pytest.mark.parametrize(
+    "field, delta, message",
+    [("qpos", 8, "d->qpos"), ("act_dot", -8, "d->act_dot"), ("userdata", 8, "d->userdata"),
+     ("time", 8, "d->time"), ("model.nuserdata", -8, "m->nuserdata")],
+)
+def test_wrong_offset_refused(field, delta, message):
+    m, d, *_ = _installed_pair()
+    offs = native.offsets(m, d)
+    with pytest.raises(native.NativeError, match=message):
+        native.verify_offsets(m, d, _copy(offs, **{field: offs[field] + delta}))
+    assert d.time == 0.0
+
+
+@pytest.mark.parametrize("bad", [10**9, -8, 12, None])
+def test_unreadable_offset_refused_before_reading(bad):
+    m, d, *_ = _installed_pair()
+    offs = native.offsets(m, d)
+    with pytest.raises(native.NativeError, match="not an aligned offset inside"):
+        native.verify_offsets(m, d, _copy(offs, qvel=bad))
+
+
+def test_model_not_built_for_the_run_refused():
+    c = _controllers()["spa"]
+    dist = SineDisturbance()
+    spec = build_spec(Plant(PAPER), types.SimpleNamespace(timestep=1e-5, integrator="Euler"), 1, "drive")
+    m = spec.compile()  # nuserdata = 0
+    with pytest.raises(native.NativeError, match="nuserdata"):
+        native.install(m, mujoco.MjData(m), c, dist)
+    m2, _ = _model(c, dist, "Euler", 2)  # actdim 2 for a one-state controller
+    with pytest.raises(native.NativeError, match="actdim"):
+        native.install(m2, mujoco.MjData(m2), c, dist)
+    with pytest.raises(native.NativeError, match="actdim"):  # sampled needs dyntype none
+        native.install(m2, mujoco.MjData(m2), c, dist, sampled=True)
+
+
+def test_cleared_userdata_gives_nan_not_an_uncontrolled_run():
+    m, d, c, dist, p = _installed_pair()
+    run = native.install(m, d, c, dist, params=p)
+    mujoco.mj_resetData(m, d)  # zeroes userdata: the header's MAGIC is gone
+    set_state(m, d, X0)
+    _stepped(run.hooks, lambda: mujoco.mj_step(m, d, nstep=2))
+    assert not np.all(np.isfinite(d.act)) or not np.all(np.isfinite(state_from_data(m, d)))
+    mujoco.mj_resetData(m, d)
+    run.rewrite()
+    set_state(m, d, X0)
+    _stepped(run.hooks, lambda: mujoco.mj_step(m, d, nstep=2))
+    assert np.all(np.isfinite(d.act)) and np.all(np.isfinite(state_from_data(m, d)))
+
+
+# ------------------------------------------------- (d) per-MjData run state
+
+
+def _spa(gamma, phi0):
+    return SPAController(_surface(NOMINAL), RBFLayer(PAPER_CENTERS, 5.0, SCALE), 0.05, gamma, 5.0, 1.0, phi0)
+
+
+def test_two_mjdata_stepped_alternately():
+    dist = SineDisturbance(0.3, 3.0)
+    ctrls = [_spa(5.0, 0.1), _spa(40.0, 0.3)]
+    alone = [_continuous(c, dist, "RK4", 2_000, True)[:2] for c in ctrls]
+    m, p0 = _model(ctrls[0], dist, "RK4", 1)
+    ds = [mujoco.MjData(m) for _ in ctrls]
+    runs = []
+    for c, d in zip(ctrls, ds):
+        set_state(m, d, X0)
+        d.act[:] = c.initial_state()
+        runs.append(native.install(m, d, c, dist))
+    assert runs[0].hooks == runs[1].hooks  # the same compiled callbacks serve both
+
+    def go():
+        for _ in range(20):
+            for d in ds:
+                mujoco.mj_step(m, d, nstep=100)
+
+    _stepped(runs[0].hooks, go)
+    for (x, z), d in zip(alone, ds):
+        assert np.array_equal(state_from_data(m, d), x) and np.array_equal(d.act, z)
+    assert not np.array_equal(alone[0][0], alone[1][0])
+
+
+def test_batch_on_two_threads_matches_runs_alone():
+    """mujoco.batch.Batch keeps each simulation's userdata: four γ on two threads."""
+    from mujoco import batch as mjbatch
+
+    dist = SineDisturbance(0.3, 3.0)
+    ctrls = [_spa(g, 0.2) for g in (5.0, 10.0, 20.0, 40.0)]
+    alone = [_continuous(c, dist, "RK4", 2_000, True)[:2] for c in ctrls]
+    m, _ = _model(ctrls[0], dist, "RK4", 1)
+    template = mujoco.MjData(m)
+    run = native.install(m, template, ctrls[0], dist)
+    b = mjbatch.Batch(m, len(ctrls), 2)
+    ud, qpos, qvel, act = b.bind("userdata"), b.bind("qpos"), b.bind("qvel"), b.bind("act")
+    ql, vl, qd, vd = paper_indices(m)
+    for i, c in enumerate(ctrls):
+        p = run.params_for(m, c, dist)
+        ud[i, : p.size] = p
+        qpos[i, ql], qvel[i, vl], qpos[i, qd], qvel[i, vd] = X0
+        act[i] = c.initial_state()
+    _stepped(run.hooks, lambda: b.step(nstep=2_000))
+    for i, (x, z) in enumerate(alone):
+        got = np.array([qpos[i, ql], qvel[i, vl], qpos[i, qd], qvel[i, vd]])
+        assert np.array_equal(got, x) and np.array_equal(act[i], z)
+    with pytest.raises(native.NativeError, match="other native callbacks"):
+        run.params_for(m, ctrls[0], StepDisturbance(1.0, 0.1))
