@@ -9,7 +9,6 @@ docs/linearize.md ("Hurwitz", "Ideal closed loop", "Caveats") describes the keys
 
 from __future__ import annotations
 
-import dataclasses
 
 import control
 import numpy as np
@@ -127,7 +126,9 @@ def ideal_controller(scenario, eps: float):
     from ..assemble import make_controller
     from ..signals import SineReference
 
-    cc = dataclasses.replace(scenario.controller, kind="ideal", eps=float(eps))
+    from ..controllers.ideal import IdealConfig
+
+    cc = IdealConfig(c=scenario.controller.c, eps=float(eps))
     sc = scenario.replace(controller=cc)
     return make_controller(sc, SineReference(0.0, scenario.reference.frequency))
 
