@@ -1,9 +1,10 @@
-"""The tape of one run on the uniform record grid (CONTROL.md §8, INTERFACES.md).
+"""The tape of one run on the uniform record grid (docs/equations.md §8, docs/results.md).
 
-Both engines produce a :class:`Record` through :func:`make_record`, which
-derives every signal (``xd``, ``e``, ``s``, ``hᵀh``, ``u``) from the recorded
-states with the same controller object, so that the tapes of the two engines
-are comparable entry by entry.
+Both engines produce a :class:`Record` through
+:func:`spa_mj.engines.outcome.finish` and :func:`make_record`, which derive
+every signal (``xd``, ``e``, ``s``, ``hᵀh``, and ``u`` in continuous mode)
+from the recorded states with the same controller object, so that the tapes
+of the two engines are comparable entry by entry.
 """
 
 from __future__ import annotations
@@ -22,7 +23,9 @@ class Record:
     Attributes
     ----------
     t : ndarray (N,)
-        Grid times, s. A diverged run stops at the last finite grid point.
+        Grid times, s: ``0, record_dt, ...``. A diverged run holds the grid
+        points before ``diverged_at`` (see :mod:`spa_mj.engines.outcome`);
+        N = 0 when the initial state already fails the divergence check.
     x : ndarray (N, 4)
         ``[θ2, θ2', θ1, θ1']``.
     z : ndarray (N, n_z)
@@ -44,14 +47,18 @@ class Record:
         The requested final time, s.
     diverged : bool
     diverged_at : float or None
-        Time of divergence, s.
+        The earliest time the run was found diverged, s: a grid time whose
+        point failed the check, or the instant the engine could not go on.
     reason : str or None
         Why the run is declared diverged.
     steps : int
         Right-hand-side evaluations (analytic) or ``mj_step`` calls (MuJoCo).
     wall_time_s : float
     extra : dict
-        Engine-specific facts (e.g. MuJoCo warnings, the compiled model XML).
+        Engine-specific facts. MuJoCo: ``model_xml`` (the compiled model),
+        ``mujoco_warnings`` (warning counters), ``mujoco_log`` (the text MuJoCo
+        would have written to ``MUJOCO_LOG.TXT``, ``""`` when none),
+        ``integrator``, ``timestep``, ``control_mode``, ``control_period``.
     """
 
     t: np.ndarray
@@ -124,7 +131,7 @@ def make_record(assembly, engine: str, t, X, Z, u=None, **status) -> Record:
         adaptive=Z[:, : ctrl.n_adaptive].copy(),
         engine=engine,
         controller=ctrl.name,
-        t_final=float(assembly.scenario.sim.t_final),
+        t_final=float(assembly.sim.t_final),
         **status,
     )
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
-
 import numpy as np
 import pytest
 
@@ -13,6 +11,7 @@ from spa_mj.assemble import assemble
 from spa_mj.controllers.base import Controller
 from spa_mj.engines.analytic import simulate
 from spa_mj.metrics import compute_metrics
+from spa_mj.record import record_grid
 from spa_mj.signals import NoiseDisturbance
 
 from .conftest import run_analytic, scenario
@@ -132,24 +131,53 @@ def test_divergence_is_detected_with_its_time():
     assert m["diverged"] and m["rms_error_ss"] is None and m["diverged_at"] == r.diverged_at
 
 
-class _NaNAfter(Controller):
-    name = "nan_after"
+class _OverflowOnce(Controller):
+    """The ideal law, but the first evaluation after ``t_bad`` raises OverflowError."""
 
-    def __init__(self, surface, t_bad):
-        super().__init__(surface)
-        self.t_bad = t_bad
+    name = "overflow_once"
+
+    def __init__(self, inner, t_bad):
+        super().__init__(inner.surface)
+        self.inner, self.t_bad, self.raised = inner, t_bad, False
+        self.n_z = inner.n_z
 
     def evaluate(self, t, x, z):
-        return (math.nan if t > self.t_bad else 0.0), np.zeros(0)
+        if t > self.t_bad and not self.raised:
+            self.raised = True
+            raise OverflowError("a trial point of a long step")
+        return self.inner.evaluate(t, x, z)
 
 
-def test_non_finite_torque_is_divergence():
-    a = assemble(scenario("controller.kind=ideal", "sim.t_final=2", "sim.t_steady=1"))
-    a = dataclasses.replace(a, controller=_NaNAfter(a.controller.surface, 0.5))
+def test_a_failure_the_trajectory_does_not_have_is_stepped_past():
+    """A floating-point failure inside a long solver step sends the engine back to the last
+    accepted step, one grid interval at a time; when the trajectory itself is fine there,
+    the run goes on to t_final (and matches the undisturbed run to the tolerances)."""
+    a = assemble(scenario("controller.kind=ideal", "sim.t_final=1", "sim.t_steady=0.5"))
+    ref = simulate(a)
+    b = dataclasses.replace(a, controller=_OverflowOnce(a.controller, 0.3))
+    r = simulate(b)
+    assert b.controller.raised
+    assert not r.diverged and r.t.size == ref.t.size
+    np.testing.assert_allclose(r.x, ref.x, rtol=0, atol=1e-6)
+
+
+def test_stepped_solver_equals_solve_ivp_on_the_grid():
+    """The engine steps the SciPy solver itself (to keep the tape of a failing run);
+    on a run without breakpoints it reproduces solve_ivp(t_eval = grid) bit for bit."""
+    from scipy.integrate import solve_ivp
+
+    from spa_mj.engines.analytic import closed_loop_rhs
+
+    a = assemble(scenario("controller.rbf.input_scale=auto", "sim.t_final=0.5", "sim.t_steady=0.2"))
     r = simulate(a)
-    assert r.diverged and r.diverged_at == pytest.approx(0.5, abs=0.01)
-    assert "non-finite" in r.reason
-    assert np.all(np.isfinite(r.x))
+    grid = record_grid(0.5, a.sim.record_dt)
+    y0 = np.concatenate([a.x0, a.controller.initial_state()])
+    sol = solve_ivp(closed_loop_rhs(a), (0.0, 0.5), y0, method=a.sim.method, t_eval=grid,
+                    rtol=a.sim.rtol, atol=a.sim.atol)
+    assert sol.status == 0
+    np.testing.assert_array_equal(r.x, sol.y[:4].T)
+    np.testing.assert_array_equal(r.z, sol.y[4:].T)
+    assert r.steps == sol.nfev
 
 
 def test_backlash_keeps_the_loop_honest():

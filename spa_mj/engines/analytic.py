@@ -1,14 +1,25 @@
-"""The analytic engine: the closed loop of CONTROL.md §1 integrated by SciPy.
+"""The analytic engine: the closed loop of docs/equations.md §1 integrated by SciPy.
 
-The state ``[x, z]`` (plant and controller) is integrated with a stiff-capable
-implicit method (``sim.method``, default Radau): along an SPA run the
-s-dynamics pole sits near ``-f4 K`` with ``f4 ≈ 1.4e4`` and ``K`` up to a few
-(CONTROL.md §9), far faster than the plant's own modes. The solution is
-sampled on the uniform record grid through the solver's dense output.
-Discontinuities of the disturbance (a step) are integration breakpoints.
+The state ``y = [x, z]`` (plant and controller) is integrated with a
+stiff-capable implicit method (``sim.method``, default Radau): along an SPA
+run the s-dynamics pole sits near ``-f4 K`` with ``f4 ≈ 1.4e4`` and ``K`` up
+to a few (docs/equations.md §9), far faster than the plant's own modes. The
+solver is stepped here (not through ``solve_ivp``) and sampled on the
+uniform record grid through its dense output after every step, so that a
+run that fails keeps every grid point it reached. Discontinuities of the
+disturbance (a step) are integration breakpoints.
 
-Coulomb friction is not modelled here (it is the MuJoCo engine's, through
-its constraint solver); backlash is, as the exact dead zone of CONTROL.md §1.
+Coulomb friction is not modelled here (it is the MuJoCo engine's, through its
+constraint solver; :func:`spa_mj.engines.check_supported` refuses it);
+backlash is, as the exact dead zone of docs/equations.md §1.
+
+Outcome (:mod:`spa_mj.engines.outcome`): every grid point from ``t = 0`` is
+checked; a non-finite or overflowing right-hand side (the whole solver runs
+under ``np.errstate`` raising on overflow, invalid operations and division
+by zero), or a failing solver, ends the run as diverged. When the failure
+comes inside a long solver step, the engine goes back to the last accepted
+step and integrates towards the failure one grid interval at a time, so
+that the tape holds every grid point before it.
 """
 
 from __future__ import annotations
@@ -17,106 +28,236 @@ import math
 import time
 
 import numpy as np
-from scipy.integrate import solve_ivp
+import scipy.integrate
 
 from .. import plant as _plant
-from ..record import Record, make_record, record_grid
-from . import EngineError
+from ..record import Record, record_grid
+from . import require_supported
+from .outcome import FP_ERRORS, FP_RAISE, Tape, exception_problem, finish, state_problem
 
 __all__ = ["simulate", "closed_loop_rhs"]
 
 
-class _NonFinite(Exception):
-    def __init__(self, t):
+class _Stop(Exception):
+    """The right-hand side cannot be evaluated: the run diverged at ``t``."""
+
+    def __init__(self, t: float, reason: str):
+        super().__init__(reason)
+        self.t, self.reason = float(t), reason
+
+
+class _Failure(Exception):
+    """A solver could not go on: at ``t`` for ``reason``; its last accepted ``(t_acc, y_acc)``."""
+
+    def __init__(self, t: float, reason: str, t_acc: float, y_acc):
+        super().__init__(reason)
+        self.t, self.reason = float(t), reason
+        self.t_acc, self.y_acc = float(t_acc), np.array(y_acc, dtype=float)
+
+
+class _Rhs:
+    """``f(t, y)`` of the closed loop, ``y = [x (4), z (n_z)]``.
+
+    Raises :class:`_Stop` when the result is not finite or the controller or
+    the dynamics fail on a floating-point error (or on a state that already
+    fails the divergence check); any other exception propagates. ``t`` is
+    the time of the last evaluation, s.
+    """
+
+    def __init__(self, assembly):
+        self.params = assembly.plant.params
+        self.backlash = assembly.plant.backlash
+        self.evaluate = assembly.controller.evaluate
+        self.split = assembly.disturbance.split
+        self.bound = float(assembly.sim.divergence_bound)
+        self.out = np.empty(4 + assembly.controller.n_z)
+        self.t = 0.0
+
+    def __call__(self, t, y):
         self.t = t
+        out = self.out
+        try:
+            x = y[:4]
+            u, zdot = self.evaluate(t, x, y[4:])
+            d_drive, d_load = self.split(t)
+            out[:4] = _plant.dynamics(self.params, x, u, d_drive, d_load, self.backlash)
+            out[4:] = zdot
+        except Exception as exc:
+            why = exception_problem(exc, y[:4], y[4:], self.bound)
+            if why is None:
+                raise
+            raise _Stop(t, why) from exc
+        if not math.isfinite(out.sum()):
+            raise _Stop(t, "non-finite state or torque")
+        return out.copy()
 
 
 def closed_loop_rhs(assembly):
-    """Return ``f(t, y)`` of the closed loop, ``y = [x (4), z (n_z)]``."""
-    p = assembly.plant.params
-    ctrl = assembly.controller
-    dist = assembly.disturbance
-    backlash = assembly.plant.backlash
-    n_z = ctrl.n_z
-    out = np.empty(4 + n_z)
+    """Return ``f(t, y)`` of the closed loop, ``y = [x (4), z (n_z)]`` (see :class:`_Rhs`)."""
+    return _Rhs(assembly)
 
-    def rhs(t, y):
-        x = y[:4]
-        u, zdot = ctrl.evaluate(t, x, y[4:])
-        d_drive, d_load = dist.split(t)
-        out[:4] = _plant.dynamics(p, x, u, d_drive, d_load, backlash)
-        out[4:] = zdot
-        if not (math.isfinite(out.sum())):
-            raise _NonFinite(t)
-        return out.copy()
 
-    return rhs
+def _non_finite_message(exc: Exception) -> bool:
+    return "inf" in str(exc).lower() or "nan" in str(exc).lower()
+
+
+class _Run:
+    """One analytic run: the solver settings, the right-hand side and the tape."""
+
+    def __init__(self, assembly, tape: Tape):
+        sim = assembly.sim
+        self.method = getattr(scipy.integrate, sim.method)  # an OdeSolver class: Radau, BDF, LSODA, RK45, ...
+        self.rtol, self.atol = sim.rtol, sim.atol
+        self.rhs = _Rhs(assembly)
+        self.tape = tape
+        self.grid = tape.t
+
+    def steps(self, ta: float, tb: float, y, t_eval, keep):
+        """Drive one solver from ``(ta, y)`` to ``tb``.
+
+        After every accepted step the dense output is evaluated at the new
+        points of ``t_eval`` (all of them at once, as ``solve_ivp`` does) and
+        ``keep(k, y_k)`` is called for each; it returns False when the tape
+        stopped the run. Returns ``y(t_eval[-1])``, or None when stopped.
+
+        Raises
+        ------
+        _Failure
+            The rhs, the solver's own numerics or the solver failed.
+        """
+        solver = None
+        i = 0
+        last = None
+        try:
+            while True:
+                t_acc, y_acc = (ta, y) if solver is None else (solver.t, solver.y)
+                try:
+                    if solver is None:  # the constructor evaluates the rhs too
+                        solver = self.method(self.rhs, ta, y, tb, rtol=self.rtol, atol=self.atol)
+                    message = solver.step()
+                except _Stop as exc:
+                    raise _Failure(exc.t, exc.reason, t_acc, y_acc) from exc
+                except FP_ERRORS as exc:
+                    raise _Failure(self.rhs.t, f"floating-point failure in the solver {type(exc).__name__}: {exc}",
+                                   t_acc, y_acc) from exc
+                except (ValueError, np.linalg.LinAlgError) as exc:
+                    if not _non_finite_message(exc):
+                        raise
+                    raise _Failure(self.rhs.t, f"solver failed: {exc}", t_acc, y_acc) from exc
+                if solver.status == "failed":
+                    raise _Failure(solver.t, f"solver failed: {message}", solver.t, solver.y)
+                j = int(np.searchsorted(t_eval, solver.t, side="right"))
+                if j > i:
+                    cols = solver.dense_output()(t_eval[i:j])
+                    for k in range(i, j):
+                        if not keep(k, cols[:, k - i]):
+                            return None
+                    last = cols[:, -1]
+                    i = j
+                if solver.status == "finished":
+                    return last
+        finally:
+            if solver is not None:
+                self.tape.steps += int(solver.nfev)
+
+    def segment(self, ta: float, tb: float, y, last_segment: bool):
+        """Integrate ``[ta, tb]`` (between disturbance breakpoints) from ``y``; return ``y(tb)`` or None."""
+        grid, tape = self.grid, self.tape
+        from_start = True
+        while True:
+            inside = (grid >= ta) if from_start else (grid > ta)
+            t_eval = np.append(grid[inside & (grid < tb)], tb)
+            end = t_eval.size - 1
+
+            def keep(k, col, end=end):
+                if k == end and not last_segment:
+                    return True  # tb: the next segment's start (kept there if on the grid)
+                return tape.keep(col[:4], col[4:])
+
+            try:
+                return self.steps(ta, tb, y, t_eval, keep)
+            except _Failure as failure:
+                resumed = self.rescue(failure, tb, last_segment)
+            if resumed is None or resumed[0] >= tb:
+                return None if resumed is None else resumed[1]
+            ta, y = resumed
+            from_start = False
+
+    def rescue(self, failure: _Failure, tb: float, last_segment: bool):
+        """After ``failure``: from its last accepted state, one grid interval per solver.
+
+        Returns None when the run stopped (the tape holds every grid point
+        before the failure), or ``(t, y)`` past the failure time to resume
+        normal stepping from (the failure came from a step too long for the
+        trajectory, not from the trajectory).
+        """
+        grid, tape = self.grid, self.tape
+        t, y = failure.t_acc, failure.y_acc
+        if tape.n < grid.size and tape.next_t == t and (t < tb or last_segment):
+            # the failure came in the first step from a grid point not yet kept
+            if not tape.keep(y[:4], y[4:]):
+                return None
+        targets = grid[tape.n:]
+        targets = targets[(targets > t) & (targets <= tb)]
+        if targets.size == 0 or targets[-1] < tb:
+            targets = np.append(targets, tb)
+        for g in targets:
+            on_grid = tape.n < grid.size and g == tape.next_t
+
+            def keep(k, col, g=g, on_grid=on_grid):
+                if not on_grid or (g == tb and not last_segment):
+                    return True
+                return tape.keep(col[:4], col[4:])
+
+            try:
+                y = self.steps(t, float(g), y, np.array([g]), keep)
+            except _Failure as again:
+                tape.stop(again.t, again.reason)
+                return None
+            if y is None:
+                return None
+            t = float(g)
+            if t > failure.t:
+                return t, y
+        return t, y
 
 
 def simulate(assembly) -> Record:
-    """Integrate ``assembly`` from ``sim.x0`` to ``sim.t_final``.
+    """Integrate ``assembly`` from ``assembly.x0`` to ``sim.t_final``.
 
     Returns
     -------
     Record
-        On the grid of ``sim.record_dt``. A run whose state becomes
-        non-finite, exceeds ``sim.divergence_bound`` or makes the solver fail
-        is returned with ``diverged = True``, the time and the reason, and the
-        grid points up to that time.
+        On the grid of ``sim.record_dt``, under the outcome contract of
+        :mod:`spa_mj.engines.outcome`: a run whose state or torque becomes
+        non-finite, whose ``|x_i|`` exceeds ``sim.divergence_bound`` at a grid
+        point (``t = 0`` included), whose right-hand side overflows or whose
+        solver fails is returned with ``diverged = True``, the time, the
+        reason and the grid points before it. ``steps`` counts right-hand-side
+        evaluations.
+
+    Raises
+    ------
+    ScenarioError
+        Friction or sampled control (:func:`spa_mj.engines.check_supported`).
     """
+    require_supported(assembly, "analytic")
     sim = assembly.sim
-    if assembly.plant.has_friction:
-        raise EngineError("the analytic engine has no Coulomb friction: use sim.engine = 'mujoco'")
-    if sim.control_mode != "continuous":
-        raise EngineError("the analytic engine runs control_mode = 'continuous' only: use sim.engine = 'mujoco'")
     ctrl = assembly.controller
     grid = record_grid(sim.t_final, sim.record_dt)
-    rhs = closed_loop_rhs(assembly)
-    bound = sim.divergence_bound
-
-    def beyond(t, y):
-        return bound - np.max(np.abs(y[:4]))
-
-    beyond.terminal = True
-    beyond.direction = -1
-
-    y = np.concatenate([assembly.x0, ctrl.initial_state()])
+    tape = Tape(grid, ctrl.n_z, sim.divergence_bound)
+    run = _Run(assembly, tape)
+    y = np.concatenate([np.asarray(assembly.x0, dtype=float), np.asarray(ctrl.initial_state(), dtype=float)])
     cuts = [0.0] + [b for b in assembly.disturbance.breakpoints if 0.0 < b < sim.t_final] + [sim.t_final]
-    ts, ys = [], []
-    steps = 0
-    diverged, t_div, reason = False, None, None
     wall0 = time.perf_counter()
-    for k in range(len(cuts) - 1):
-        ta, tb = cuts[k], cuts[k + 1]
-        last = k == len(cuts) - 2
-        # grid points of this segment, plus its end (the next segment's start)
-        t_eval = np.append(grid[(grid >= ta) & (grid < tb)], tb)
-        try:
-            sol = solve_ivp(
-                rhs, (ta, tb), y, method=sim.method, t_eval=t_eval,
-                rtol=sim.rtol, atol=sim.atol, events=beyond,
-            )
-        except _NonFinite as exc:
-            diverged, t_div, reason = True, float(exc.t), "non-finite state or torque"
-            break
-        steps += int(sol.nfev)
-        keep = sol.t.size if (last or sol.status != 0) else sol.t.size - 1
-        ts.append(sol.t[:keep])
-        ys.append(sol.y.T[:keep])
-        if sol.status == 1:
-            diverged, t_div = True, float(sol.t_events[0][0])
-            reason = f"|x| exceeded divergence_bound = {bound:g}"
-            break
-        if sol.status < 0:
-            diverged, t_div, reason = True, float(sol.t[-1]) if sol.t.size else ta, f"solver failed: {sol.message}"
-            break
-        y = sol.y[:, -1]
+    why = state_problem(y[:4], y[4:], tape.bound)
+    if why is not None:
+        tape.stop(0.0, why)
+    else:
+        with np.errstate(**FP_RAISE):
+            for k in range(len(cuts) - 1):
+                y = run.segment(cuts[k], cuts[k + 1], y, k == len(cuts) - 2)
+                if y is None or tape.stopped_at is not None:
+                    break
     wall = time.perf_counter() - wall0
-
-    t = np.concatenate(ts) if ts else np.zeros(0)
-    Y = np.concatenate(ys) if ys else np.zeros((0, 4 + ctrl.n_z))
-    return make_record(
-        assembly, "analytic", t, Y[:, :4], Y[:, 4:],
-        diverged=diverged, diverged_at=t_div, reason=reason, steps=steps, wall_time_s=wall,
-    )
-
+    return finish(assembly, "analytic", tape, wall)
