@@ -8,23 +8,42 @@ slow and each analytic reference is computed once per module.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
-from spa_mj.assemble import Assembly, assemble
+from spa_mj.assemble import assemble
 from spa_mj.controllers.base import EMPTY, Controller
 from spa_mj.engines import analytic as A
 from spa_mj.engines import mujoco as E
+from spa_mj.engines.mujoco.callbacks import HOOKS, installed_hooks
+from spa_mj.engines.mujoco.pycallbacks import PythonCallbacks
 from spa_mj.metrics import compute_metrics
 from spa_mj.scenario import load_scenario
 
-RUN1 = "experiments/paper/run1_engaged.toml"
+#: The paper's run 1 (a file of the repository, found from this file, not from the cwd).
+RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")
+
+
+def kind_set(kind):
+    """The ``--set`` that switches run 1 to controller ``kind``, keeping run 1's values.
+
+    Run 1's network keys (eps, eta, gamma, rbf) belong to spa and full_rbf;
+    the other kinds get their own section (ideal with run 1's eps).
+    """
+    if kind in ("spa", "full_rbf"):
+        return f'controller.kind="{kind}"'
+    if kind == "ideal":
+        return 'controller={kind="ideal", eps=0.1}'
+    return f'controller={{kind="{kind}"}}'
 
 
 def sc_of(*overrides, t_final=None):
@@ -35,8 +54,6 @@ def sc_of(*overrides, t_final=None):
 
 
 def mj(sc, integrator="Euler", h=1e-5, *more):
-    import dataclasses
-
     sim = dataclasses.replace(sc.sim, engine="mujoco", integrator=integrator, timestep=h)
     for kv in more:
         k, v = kv
@@ -45,8 +62,6 @@ def mj(sc, integrator="Euler", h=1e-5, *more):
 
 
 def tight(sc):
-    import dataclasses
-
     return A.simulate(assemble(sc.replace(sim=dataclasses.replace(sc.sim, rtol=1e-12, atol=1e-14))))
 
 
@@ -59,7 +74,7 @@ def analytic_run1():
 
     def get(kind):
         if kind not in cache:
-            cache[kind] = A.simulate(assemble(sc_of(f'controller.kind="{kind}"')))
+            cache[kind] = A.simulate(assemble(sc_of(kind_set(kind))))
         return cache[kind]
 
     return get
@@ -79,7 +94,7 @@ def _metric_close(rm, ra, sc):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["spa", "ideal"])
 def test_parity_euler_20s(kind, analytic_run1):
-    sc = sc_of(f'controller.kind="{kind}"')
+    sc = sc_of(kind_set(kind))
     ra = analytic_run1(kind)
     rm = mj(sc, "Euler")
     assert not rm.diverged and rm.t.shape == ra.t.shape and rm.steps == 2_000_000
@@ -92,7 +107,7 @@ def test_parity_euler_20s(kind, analytic_run1):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["spa", "ideal"])
 def test_parity_rk4_20s(kind, analytic_run1):
-    sc = sc_of(f'controller.kind="{kind}"')
+    sc = sc_of(kind_set(kind))
     ra = analytic_run1(kind)
     rm = mj(sc, "RK4")
     assert not rm.diverged
@@ -111,13 +126,13 @@ def test_parity_full_rbf():
     so the Euler bound is checked where the loop is well conditioned
     (first 0.5 s) and the RK4 bound over 1.5 s (measured 2e-8 there; over 5 s
     RK4 too drifts away, 6.1e-4 rad at 5 s)."""
-    sc = sc_of('controller.kind="full_rbf"', t_final=1.5)
+    sc = sc_of(kind_set("full_rbf"), t_final=1.5)
     ra = tight(sc)  # at rtol 1e-8 the analytic run itself is 1e-4 off here
     rk = mj(sc, "RK4")
     err = np.abs(rk.x[:, 0] - ra.x[:, 0])
     print(f"full_rbf RK4 1e-5 1.5 s: max|dx1| = {err.max():.3g}")
     assert err.max() < 1e-5
-    sc_e = sc_of('controller.kind="full_rbf"', t_final=0.5)
+    sc_e = sc_of(kind_set("full_rbf"), t_final=0.5)
     re = mj(sc_e, "Euler")
     err = np.abs(re.x[:, 0] - ra.x[: re.t.size, 0])
     print(f"full_rbf Euler 1e-5 0.5 s: max|dx1| = {err.max():.3g}")
@@ -130,7 +145,7 @@ def test_parity_full_rbf_20s_where_it_tracks():
     the disturbance, where the full-weight network keeps tracking (steady rms
     4.4e-4 rad). Both bounds of the issue hold over the whole run (measured:
     Euler 2.5e-4 rad near t = 1.1 s, RK4 1.1e-11 rad), and the steady metrics agree."""
-    sc = sc_of('controller.kind="full_rbf"', 'disturbance.kind="none"')
+    sc = sc_of(kind_set("full_rbf"), 'disturbance.kind="none"')
     ra = A.simulate(assemble(sc))  # default tolerances: 1e-9 rad from a 100x tighter run
     for integrator, bound in (("Euler", 3e-4), ("RK4", 1e-5)):
         rm = mj(sc, integrator)
@@ -154,7 +169,7 @@ def _order(sc, integrator, h1, ref):
 
 
 def test_convergence_order_ideal():
-    sc = sc_of('controller.kind="ideal"', "sim.record_dt=0.002", t_final=1.0)
+    sc = sc_of(kind_set("ideal"), "sim.record_dt=0.002", t_final=1.0)
     ref = tight(sc)
     p_euler, e = _order(sc, "Euler", 5e-5, ref)
     print(f"ideal Euler errors {e}, order {p_euler:.3f}")
@@ -177,7 +192,7 @@ def test_convergence_order_spa_reported():
 @pytest.mark.parametrize("on", ["drive", "load"])
 def test_time_varying_disturbance_at_rk4_stages(on):
     """A disturbance frozen per step would make RK4 first order."""
-    sc = sc_of('controller.kind="ideal"', "disturbance.frequency=40.0", "disturbance.amplitude=2.0",
+    sc = sc_of(kind_set("ideal"), "disturbance.frequency=40.0", "disturbance.amplitude=2.0",
                f'disturbance.on="{on}"', "sim.record_dt=0.002", t_final=1.0)
     ref = tight(sc)
     p, e = _order(sc, "RK4", 1e-3, ref)
@@ -193,9 +208,7 @@ def test_disturbance_and_controller_called_at_stage_times():
     value, evaluate = a.disturbance.value, a.controller.evaluate
     a.disturbance.value = lambda t: (seen_d.append(t), value(t))[1]
     a.controller.evaluate = lambda t, x, z: (seen_c.append(t), evaluate(t, x, z))[1]
-    import dataclasses
-
-    a = dataclasses.replace(a, scenario=sc.replace(sim=dataclasses.replace(sc.sim, integrator="RK4", engine="mujoco")))
+    a = dataclasses.replace(a, sim=dataclasses.replace(sc.sim, integrator="RK4", engine="mujoco"))
     r = E.simulate(a)
     h = 1e-5
     n = r.steps
@@ -216,7 +229,7 @@ class Boom(Exception):
 
 
 def _hooks():
-    return tuple(getattr(mujoco, f"get_mjcb_{n}")() for n in ("control", "act_dyn", "act_gain", "act_bias", "passive"))
+    return tuple(getattr(mujoco, f"get_mjcb_{n}")() for n in HOOKS)
 
 
 def _short():
@@ -259,7 +272,7 @@ def test_exception_in_callback_restores_and_next_run_equals_fresh_process(tmp_pa
         "r = E.simulate(assemble(sc))\n"
         f"np.savez({str(tmp_path / 'fresh.npz')!r}, x=r.x, z=r.z, u=r.u)\n"
     )
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=str(E.MODEL_PATH.parent.parent))
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=str(tmp_path))
     f = np.load(tmp_path / "fresh.npz")
     assert np.array_equal(f["x"], r.x) and np.array_equal(f["z"], r.z) and np.array_equal(f["u"], r.u)
 
@@ -284,19 +297,93 @@ def test_reentrant_run_refused():
     assert not E.running()
 
 
+def test_hooks_are_every_hook_the_bindings_expose():
+    exposed = {n[len("set_mjcb_"):] for n in dir(mujoco) if n.startswith("set_mjcb_")}
+    assert set(HOOKS) == exposed and len(HOOKS) == len(exposed)
+    assert {"control", "passive", "act_dyn", "act_gain", "act_bias", "sensor", "time", "contactfilter"} <= set(HOOKS)
+    assert installed_hooks() == []
+
+
+def test_foreign_hooks_are_silent_during_a_run_and_restored_after():
+    """A foreign mjcb_time, sensor and contactfilter (and control, passive) installed before a
+    run: none fires during it, all are back after it."""
+    fired = {}
+
+    def note(name, ret=None):
+        def hook(*args):
+            fired[name] = fired.get(name, 0) + 1
+            return ret
+        return hook
+
+    foreign = {"time": note("time", 0.0), "sensor": note("sensor"), "contactfilter": note("contactfilter", 0),
+               "control": note("control"), "passive": note("passive")}
+    # control experiment: on the bare model the foreign time hook does fire at every step
+    plant, sim = assemble(_short()).plant, load_scenario(None, []).sim
+    m = E.compile_model(plant, sim)
+    d = mujoco.MjData(m)
+    mujoco.set_mjcb_time(foreign["time"])
+    try:
+        mujoco.mj_step(m, d, nstep=10)
+    finally:
+        mujoco.set_mjcb_time(None)
+    assert fired.pop("time") >= 10
+    for name, fn in foreign.items():
+        getattr(mujoco, f"set_mjcb_{name}")(fn)
+    try:
+        assert sorted(installed_hooks()) == sorted(foreign)
+        r = E.simulate(assemble(_short()))
+        assert not r.diverged and r.steps == 5000
+        assert fired == {}  # none fired during the run
+        for name in HOOKS:
+            assert getattr(mujoco, f"get_mjcb_{name}")() is foreign.get(name), name
+    finally:
+        for name in foreign:
+            getattr(mujoco, f"set_mjcb_{name}")(None)
+    assert installed_hooks() == []
+
+
+def _bad_velocity_assembly():
+    """A drive speed of 1e11 rad/s: MuJoCo warns (|qvel| > 1e10) on the first step;
+    the divergence bound is set above it so that only MuJoCo's check fires."""
+    a = assemble(_short())
+    sim = dataclasses.replace(a.sim, engine="mujoco", divergence_bound=1e300)
+    return dataclasses.replace(a, sim=sim, x0=np.array([0.0, 0.0, 0.0, 1e11]))
+
+
+def test_mujoco_log_goes_into_the_record_not_the_cwd(tmp_path, monkeypatch):
+    # control experiment: MuJoCo's default handler writes MUJOCO_LOG.TXT into the cwd
+    control = tmp_path / "control"
+    control.mkdir()
+    monkeypatch.chdir(control)
+    m = mujoco.MjModel.from_xml_string(E.model_text())
+    d = mujoco.MjData(m)
+    d.qvel[0] = 1e11
+    mujoco.mj_step(m, d)
+    assert (control / "MUJOCO_LOG.TXT").is_file()
+
+    run = tmp_path / "run"
+    run.mkdir()
+    monkeypatch.chdir(run)
+    before = (mujoco.get_mju_user_warning(), mujoco.MjLogConfig.get().logto_file)
+    r = E.simulate(_bad_velocity_assembly())
+    assert r.diverged and "MuJoCo warning" in r.reason and "mjWARN_BADQVEL" in r.reason
+    assert r.diverged_at == r.t[-1] + 1e-3 and r.t.size == 1  # found at the first grid point after t = 0
+    assert "QVEL" in r.extra["mujoco_log"] and r.extra["mujoco_log"].startswith("WARNING: ")
+    assert os.listdir(run) == []  # nothing written into the cwd
+    assert (mujoco.get_mju_user_warning(), mujoco.MjLogConfig.get().logto_file) == before
+
+
 # ------------------------------------------------------------- sampled mode
 
 
 def _sampled(sc, period):
-    import dataclasses
-
     sim = dataclasses.replace(sc.sim, engine="mujoco", control_mode="sampled", control_period=period)
     return E.simulate(assemble(sc.replace(sim=sim)))
 
 
 @pytest.mark.parametrize("kind", ["ideal", "lqr"])
 def test_sampled_small_period_is_first_order(kind):
-    sc = sc_of(f'controller.kind="{kind}"', t_final=1.0)
+    sc = sc_of(kind_set(kind), t_final=1.0)
     cont = mj(sc, "Euler")
     same = _sampled(sc, 1e-5)  # period = timestep: continuous Euler, up to round-off
     assert np.max(np.abs(same.x - cont.x)) < 1e-9
@@ -313,7 +400,7 @@ def test_sampled_large_period_diverges_not_crashes():
     # LQR at 20 ms grows without bound. (SPA and the ideal law sampled at 1-100 ms
     # lose tracking, |e| up to 1e2-1e4 rad, but stay bounded: their networks /
     # cancellations saturate, so they are not "diverged" by the bound.)
-    sc = sc_of('controller.kind="lqr"', t_final=3.0)
+    sc = sc_of(kind_set("lqr"), t_final=3.0)
     r = _sampled(sc, 2e-2)
     assert r.diverged and r.reason and 0.0 < r.diverged_at <= 3.0
     assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u))
@@ -322,9 +409,7 @@ def test_sampled_large_period_diverges_not_crashes():
 
 
 def test_mujoco_warning_is_divergence():
-    import dataclasses
-
-    sc = sc_of('controller.kind="lqr"', t_final=3.0)
+    sc = sc_of(kind_set("lqr"), t_final=3.0)
     sc = sc.replace(sim=dataclasses.replace(sc.sim, divergence_bound=1e300))
     r = _sampled(sc, 2e-2)
     assert r.diverged and ("MuJoCo warning" in r.reason or "non-finite" in r.reason)
@@ -335,17 +420,50 @@ def test_mujoco_warning_is_divergence():
 # ------------------------------------------------------------ record contract
 
 
+class _ForceSpy(PythonCallbacks):
+    """The Python callback set plus a control hook that reads MuJoCo's ``actuator_force``.
+
+    Under Euler a step has one stage; the control callback of step k+1 runs
+    before that step's actuation, so ``d.actuator_force`` still holds the motor
+    force MuJoCo applied during step k (computed at t_k).
+    """
+
+    def __init__(self, m, d, assembly, sampled):
+        super().__init__(m, d, assembly, sampled)
+        self.h = float(m.opt.timestep)
+        self.applied = {}  # step index k -> motor force applied over [t_k, t_k + h), N m
+        self.prev = None
+
+    def spy(self, m, d):
+        if self.prev is not None:
+            self.applied[self.prev] = float(d.actuator_force[self.motor])
+        self.prev = int(round(d.time / self.h))
+
+    def hooks(self):
+        return {**super().hooks(), "control": self.spy}
+
+
 def test_record_contract_and_model_xml():
     sc = _short()
-    r = mj(sc, "Euler")
+    a = assemble(sc.replace(sim=dataclasses.replace(sc.sim, engine="mujoco")))
+    spies = []
+
+    def factory(m, d, assembly, sampled):
+        spies.append(_ForceSpy(m, d, assembly, sampled))
+        return spies[-1]
+
+    r = E.simulate(a, callback_set=factory)
     assert r.engine == "mujoco" and r.steps == 5000 and not r.diverged
-    assert r.extra["mujoco_warnings"] == {}
+    assert r.extra["mujoco_warnings"] == {} and r.extra["mujoco_log"] == ""
     m = mujoco.MjModel.from_xml_string(r.extra["model_xml"])
     assert m.body("drive").inertia[2] == sc.plant.Jd and m.tendon_stiffness[0] == sc.plant.k
     assert m.opt.timestep == 1e-5 and m.na == 1
-    # u recomputed by make_record equals the applied actuator torque (same evaluate)
-    a = assemble(sc)
-    assert r.u[3] == a.controller.u(r.t[3], r.x[3], r.z[3])
+    # the tape's torque is the force MuJoCo's actuator applied at each grid time
+    applied = spies[0].applied
+    steps = np.rint(r.t[:-1] / 1e-5).astype(int)  # the last grid time has no step after it
+    force = np.array([applied[k] for k in steps])
+    assert np.max(np.abs(r.u)) > 1e-3  # a torque that is not trivially zero
+    np.testing.assert_array_equal(force, r.u[:-1])
 
 
 class _Const(Controller):
@@ -365,7 +483,7 @@ def test_friction_engine_stick_and_slide():
                               "sim.t_steady=0.25", 'sim.engine="mujoco"', "sim.x0=[0.0, 0.0, 0.0, 0.0]"])
     a = assemble(sc)
     for torque, moves in ((0.08, False), (0.3, True)):
-        b = Assembly(sc, a.plant, a.reference, a.disturbance, _Const(a.controller.surface, torque), a.x0)
+        b = dataclasses.replace(a, controller=_Const(a.controller.surface, torque))
         r = E.simulate(b)
         assert not r.diverged
         if moves:
@@ -376,7 +494,7 @@ def test_friction_engine_stick_and_slide():
 
 def test_backlash_parity_rk4():
     """Both engines model the dead band: they must agree."""
-    sc = sc_of('controller.kind="ideal"', "plant.backlash=0.01", t_final=1.0)
+    sc = sc_of(kind_set("ideal"), "plant.backlash=0.01", t_final=1.0)
     ra = tight(sc)
     r = mj(sc, "RK4")
     err = np.max(np.abs(r.x[:, 0] - ra.x[:, 0]))
@@ -388,7 +506,7 @@ def test_cli_simulate_writes_model_xml(tmp_path):
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "spa_mj.cli", "simulate", RUN1, "--engine", "mujoco",
            "--set", "sim.t_final=0.02", "--set", "sim.t_steady=0.01", "--no-plots", "--out", str(out)]
-    subprocess.run(cmd, check=True, cwd=str(E.MODEL_PATH.parent.parent), capture_output=True)
-    assert (out / "model.xml").read_text().startswith("<mujoco")
-    meta = json.loads((out / "metrics.json").read_text())
+    subprocess.run(cmd, check=True, cwd=str(tmp_path), capture_output=True)
+    assert (out / "model.xml").read_text(encoding="utf-8").startswith("<mujoco")
+    meta = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert meta["engine"] == "mujoco" and meta["steps"] == 2000

@@ -1,14 +1,15 @@
-"""models/cmd.xml and the scenario -> MjSpec edits (spa_mj.engines.mujoco).
+"""models/cmd.xml and the plant/sim -> MjSpec edits (spa_mj.engines.mujoco.model).
 
-Physics checks of the compiled model against CONTROL.md §1: mass matrix,
-tendon (gear + spring), damping, the continuous-time Jacobian, energy,
-the backlash dead band and Coulomb friction. No controller callbacks here
-except where the motor channel itself is checked.
+Physics checks of the compiled model against docs/equations.md §1: mass
+matrix, tendon (gear + spring), damping, the continuous-time Jacobian,
+energy, the backlash dead band and Coulomb friction. No controller callbacks
+here except where the motor channel itself is checked.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 
 import mujoco
 import numpy as np
@@ -16,30 +17,31 @@ import pytest
 
 from spa_mj import plant as P
 from spa_mj.engines import mujoco as E
-from spa_mj.scenario import PlantConfig, Scenario, SimConfig
+from spa_mj.plant import CMDParams, Plant
+from spa_mj.scenario import SimConfig, load_scenario
 
 #: Non-paper values as well, so that every edit is seen to take effect.
-OTHER = PlantConfig(Jd=0.0011, Jl=0.52, c11=0.007, c12=0.09, gr=3.0, k=12.5)
+OTHER = Plant(CMDParams(Jd=0.0011, Jl=0.52, c11=0.007, c12=0.09, gr=3.0, k=12.5))
+PAPER = Plant()
 
 
-def scenario(plant=None, **sim):
-    return Scenario(plant=plant or PlantConfig(), sim=SimConfig(**sim))
-
-
-def fresh(sc, n_act=0):
-    m = E.compile_model(sc, n_act)
+def fresh(plant=PAPER, n_act=0, **sim):
+    m = E.compile_model(plant, SimConfig(**sim), n_act)
     return m, mujoco.MjData(m)
 
 
-def test_model_path_exists():
-    assert E.MODEL_PATH.is_file()
-    m = mujoco.MjModel.from_xml_path(str(E.MODEL_PATH))
+def test_model_is_a_resource_of_the_installed_package():
+    """cmd.xml comes from the resource package spa_mj.models (also inside a wheel)."""
+    res = importlib.resources.files("spa_mj.models").joinpath("cmd.xml")
+    assert res.is_file() and E.model_text() == res.read_text(encoding="utf-8")
+    m = mujoco.MjModel.from_xml_string(E.model_text())
     assert (m.nq, m.nv, m.nu, m.ntendon) == (2, 2, 2, 1)
 
 
-@pytest.mark.parametrize("pc", [PlantConfig(), OTHER], ids=["paper", "other"])
-def test_mass_matrix_exact(pc):
-    m, d = fresh(scenario(pc))
+@pytest.mark.parametrize("pl", [PAPER, OTHER], ids=["paper", "other"])
+def test_mass_matrix_exact(pl):
+    pc = pl.params
+    m, d = fresh(pl)
     for x in ([0, 0, 0, 0], [0.7, 0.3, -2.1, 5.0]):  # hinges: independent of the angle
         E.set_state(m, d, x)
         mujoco.mj_forward(m, d)
@@ -51,9 +53,10 @@ def test_mass_matrix_exact(pc):
         assert M[jd, jl] == 0.0 and M[jl, jd] == 0.0
 
 
-@pytest.mark.parametrize("pc", [PlantConfig(), OTHER], ids=["paper", "other"])
-def test_tendon_damping_and_options(pc):
-    m, _ = fresh(scenario(pc, timestep=2e-5, integrator="RK4"))
+@pytest.mark.parametrize("pl", [PAPER, OTHER], ids=["paper", "other"])
+def test_tendon_damping_and_options(pl):
+    pc = pl.params
+    m, _ = fresh(pl, timestep=2e-5, integrator="RK4")
     t = m.tendon("shaft")
     adr, num = int(m.tendon_adr[t.id]), int(m.tendon_num[t.id])
     assert num == 2
@@ -81,19 +84,27 @@ def test_tendon_damping_and_options(pc):
     [("spa", 1, "mjDYN_USER"), ("full_rbf", 9, "mjDYN_USER"), ("pid", 2, "mjDYN_USER"), ("ideal", 0, "mjDYN_NONE")],
 )
 def test_actuator_activation_follows_controller(kind, n_z, dyn):
-    from spa_mj.scenario import ControllerConfig
+    """The engine gives the motor actdim = controller.n_z in continuous mode, 0 in sampled
+    mode (the model the run used is its extra["model_xml"]); compile_model takes n_act as given."""
+    from spa_mj.assemble import assemble
 
-    sc = Scenario(controller=ControllerConfig(kind=kind))
-    m = E.compile_model(sc)
-    motor = m.actuator("motor")
-    assert m.actuator_actnum[motor.id] == n_z and m.na == n_z
-    assert m.actuator_dyntype[motor.id] == getattr(mujoco.mjtDyn, dyn)
-    sampled = dataclasses.replace(sc, sim=SimConfig(control_mode="sampled"))
-    assert E.compile_model(sampled).na == 0
+    for mode, expect in (("continuous", n_z), ("sampled", 0)):
+        sc = load_scenario(None, [f"controller.kind={kind}", "sim.engine=mujoco", f"sim.control_mode={mode}",
+                                  "sim.t_final=0.002", "sim.t_steady=0.001", "disturbance.on=load"])
+        a = assemble(sc)
+        assert a.controller.n_z == n_z
+        m = mujoco.MjModel.from_xml_string(E.simulate(a).extra["model_xml"])
+        motor = m.actuator("motor")
+        assert m.actuator_actnum[motor.id] == expect and m.na == expect
+        want = dyn if mode == "continuous" else "mjDYN_NONE"
+        assert m.actuator_dyntype[motor.id] == getattr(mujoco.mjtDyn, want)
+        assert m.joint(int(m.actuator("disturbance").trnid[0])).name == "load"
+    m = E.compile_model(PAPER, SimConfig(), n_act=n_z, disturbance_on="drive")
+    assert m.na == n_z and m.joint(int(m.actuator("disturbance").trnid[0])).name == "drive"
 
 
 def test_state_mapping_roundtrip():
-    m, d = fresh(scenario())
+    m, d = fresh()
     x = np.array([0.1, -0.2, 0.3, -0.4])
     E.set_state(m, d, x)
     # cmd.xml's joint order is drive, load: qpos = [θ1, θ2]
@@ -125,11 +136,11 @@ def _jacobian(m, d, x0, eps=1e-6):
     return A, B
 
 
-@pytest.mark.parametrize("pc", [PlantConfig(), OTHER], ids=["paper", "other"])
-def test_continuous_jacobian_equals_analytic(pc):
-    m, d = fresh(scenario(pc))
+@pytest.mark.parametrize("pl", [PAPER, OTHER], ids=["paper", "other"])
+def test_continuous_jacobian_equals_analytic(pl):
+    m, d = fresh(pl)
     A, B = _jacobian(m, d, np.array([0.05, -0.1, 0.2, 0.3]))
-    A0, B0, _, _ = P.state_matrices(pc.params)
+    A0, B0, _, _ = P.state_matrices(pl.params)
     B0 = np.asarray(B0).reshape(-1)
     # relative to each row's scale (the rows differ by 10^3 in magnitude)
     for i in range(4):
@@ -145,9 +156,9 @@ def _energy(pc, m, d):
 
 
 def test_energy_conserved_without_damping_rk4():
-    pc = dataclasses.replace(PlantConfig(), c11=0.0, c12=0.0)
+    pc = dataclasses.replace(P.PAPER, c11=0.0, c12=0.0)
     h = 1e-4  # torsional mode ω ≈ 35.6 rad/s: hω ≈ 3.6e-3, RK4 drift ~ t ω (hω)^4 ≈ 3e-8
-    m, d = fresh(scenario(pc, timestep=h, integrator="RK4"))
+    m, d = fresh(Plant(pc), timestep=h, integrator="RK4")
     m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
     E.set_state(m, d, [0.5, 0.0, 0.0, 3.0])
     mujoco.mj_forward(m, d)
@@ -162,9 +173,9 @@ def test_energy_conserved_without_damping_rk4():
 
 @pytest.mark.parametrize("integrator", ["RK4", "Euler", "implicitfast"])
 def test_energy_never_increases_with_damping(integrator):
-    pc = PlantConfig()
+    pc = P.PAPER
     h = 1e-4
-    m, d = fresh(scenario(pc, timestep=h, integrator=integrator))
+    m, d = fresh(PAPER, timestep=h, integrator=integrator)
     E.set_state(m, d, [0.5, 0.0, 0.0, 3.0])
     e = [_energy(pc, m, d)]
     for _ in range(20000):  # 2 s
@@ -185,8 +196,8 @@ def test_energy_never_increases_with_damping(integrator):
 
 @pytest.mark.parametrize("b", [0.02, 0.3])
 def test_dead_band_spring_torque_exact(b):
-    pc = dataclasses.replace(PlantConfig(), c11=0.0, c12=0.0, backlash=b)
-    m, d = fresh(scenario(pc))
+    pc = dataclasses.replace(P.PAPER, c11=0.0, c12=0.0)
+    m, d = fresh(Plant(pc, backlash=b))
     assert list(m.tendon_lengthspring[0]) == [-b / 2, b / 2]
     jd, jl = m.joint("drive").dofadr[0], m.joint("load").dofadr[0]
     for zt in (0.0, 0.3 * b, -0.49 * b, 0.5 * b, -0.5 * b, 0.51 * b, -0.8 * b, 2.0 * b, -3.0 * b):
@@ -208,8 +219,7 @@ def test_dead_band_spring_torque_exact(b):
 
 
 def _friction_run(friction, torque, t=1.0, h=1e-5):
-    pc = dataclasses.replace(PlantConfig(), drive_friction=friction)
-    m, d = fresh(scenario(pc, timestep=h))
+    m, d = fresh(Plant(drive_friction=friction), timestep=h)
     jd = m.joint("drive").dofadr[0]
     assert m.dof_frictionloss[jd] == friction
     assert list(m.dof_solref[jd]) == list(E.stiction_solref(h))

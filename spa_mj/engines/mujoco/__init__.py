@@ -1,0 +1,55 @@
+"""The MuJoCo engine: models/cmd.xml with the controller in actuator callbacks.
+
+Rooms:
+
+* :mod:`.model` — cmd.xml (the resource package ``spa_mj.models``) with the
+  plant and the sim settings applied by MjSpec edits; the paper's state order;
+* :mod:`.callbacks` — MuJoCo's process-global hooks (:data:`HOOKS`), owned and
+  always restored by :func:`callbacks`; MuJoCo's warnings captured instead of
+  written to ``MUJOCO_LOG.TXT``;
+* :mod:`.pycallbacks` — the Python callback set: one controller evaluation
+  per integrator stage, the controller state in ``act``;
+* :mod:`.loops` — the continuous and sampled run loops;
+* :mod:`.engine` — :func:`simulate`.
+
+docs/engines.md describes the engine.
+"""
+
+from __future__ import annotations
+
+from .callbacks import HOOKS, CallbacksBusyError, callbacks, captured_log, installed_hooks, running
+from .engine import simulate
+from .model import (
+    INTEGRATORS,
+    STICTION_SOLIMP,
+    STICTION_TIMECONST_STEPS,
+    build_spec,
+    compile_model,
+    model_text,
+    paper_indices,
+    set_state,
+    state_from_data,
+    stiction_solref,
+)
+from .pycallbacks import PythonCallbacks
+
+__all__ = [
+    "simulate",
+    "build_spec",
+    "compile_model",
+    "model_text",
+    "paper_indices",
+    "state_from_data",
+    "set_state",
+    "INTEGRATORS",
+    "STICTION_TIMECONST_STEPS",
+    "STICTION_SOLIMP",
+    "stiction_solref",
+    "HOOKS",
+    "installed_hooks",
+    "callbacks",
+    "captured_log",
+    "running",
+    "CallbacksBusyError",
+    "PythonCallbacks",
+]

@@ -1,0 +1,152 @@
+"""MuJoCo's process-global hooks: one list, saved, cleared, installed and always restored.
+
+MuJoCo's callbacks (``mjcb_control``, ``mjcb_act_dyn``, ...) and its warning
+handler are global to the process, not to a model or a data object. A run
+therefore owns all of them for its duration: :func:`callbacks` clears every
+hook in :data:`HOOKS` (a foreign one would fire inside the run, or break
+compilation), compiles, installs the run's own hooks and restores every
+previous one on any exit. :func:`captured_log` routes MuJoCo's warnings into a
+list instead of the file ``MUJOCO_LOG.TXT`` in the current directory and the
+console. :func:`installed_hooks` tells another user of MuJoCo (e.g. a
+finite-difference linearization, which must see the passive model) whether
+any hook is set.
+"""
+
+from __future__ import annotations
+
+import threading
+from contextlib import contextmanager
+
+import mujoco
+
+from .. import EngineError
+
+__all__ = ["HOOKS", "CallbacksBusyError", "installed_hooks", "callbacks", "running", "captured_log", "log_text"]
+
+_KNOWN = ("control", "passive", "act_dyn", "act_gain", "act_bias", "sensor", "time", "contactfilter")
+_EXPOSED = sorted(n[len("set_mjcb_"):] for n in dir(mujoco)
+                  if n.startswith("set_mjcb_") and hasattr(mujoco, "get_mjcb_" + n[len("set_mjcb_"):]))
+
+#: Every process-global ``mjcb_*`` hook the bindings expose (a ``set_mjcb_<name>`` /
+#: ``get_mjcb_<name>`` pair): for MuJoCo 4.0 control, passive, act_dyn, act_gain,
+#: act_bias, sensor, time, contactfilter; any hook a newer MuJoCo adds comes after.
+HOOKS: tuple[str, ...] = tuple([n for n in _KNOWN if n in _EXPOSED] + [n for n in _EXPOSED if n not in _KNOWN])
+
+_BUSY = threading.Lock()
+
+
+class CallbacksBusyError(EngineError):
+    """A MuJoCo run is already using the process-global callbacks."""
+
+
+def _get(name):
+    return getattr(mujoco, f"get_mjcb_{name}")()
+
+
+def _set(name, fn) -> None:
+    getattr(mujoco, f"set_mjcb_{name}")(fn)
+
+
+def installed_hooks() -> list[str]:
+    """Names in :data:`HOOKS` whose callback is currently set (not ``None``).
+
+    This is what the bindings report: after ``mujoco.mj_resetCallbacks()`` the
+    C hooks are cleared but the getters still return the old objects.
+    """
+    return [name for name in HOOKS if _get(name) is not None]
+
+
+def running() -> bool:
+    """True while a run holds the callbacks (:func:`callbacks` is active in some thread)."""
+    return _BUSY.locked()
+
+
+@contextmanager
+def callbacks(build):
+    """Own MuJoCo's global hooks for the duration of a run; always restore them.
+
+    Parameters
+    ----------
+    build : callable () -> (value, hooks)
+        Called with every hook of :data:`HOOKS` cleared. Compiles the model
+        (and whatever must exist before the callbacks: compiling runs the
+        control callback once, which fails for a Python callback) and returns
+        ``value``, what the context yields, and ``hooks``, a dict from names
+        in :data:`HOOKS` to the callbacks to install (Python callables or
+        native ``ctypes`` function objects); the hooks not named stay ``None``
+        for the duration of the context.
+
+    Every hook in :data:`HOOKS` is saved on entry and restored on every exit:
+    normal, an exception raised in ``build`` or inside a callback (it
+    propagates out of ``mj_step`` unchanged), or KeyboardInterrupt.
+
+    Raises
+    ------
+    CallbacksBusyError
+        A run holds the callbacks already (this process, any thread), before
+        anything is touched.
+    TypeError
+        ``hooks`` names a hook not in :data:`HOOKS`.
+    """
+    if not _BUSY.acquire(blocking=False):
+        raise CallbacksBusyError(
+            "a MuJoCo simulation is already running in this process: MuJoCo's callbacks are "
+            "process-global, so runs cannot overlap (run parallel studies in separate processes)"
+        )
+    try:
+        previous = {name: _get(name) for name in HOOKS}
+        try:
+            for name in HOOKS:
+                _set(name, None)
+            value, hooks = build()
+            unknown = set(hooks) - set(HOOKS)
+            if unknown:
+                raise TypeError(f"unknown MuJoCo callbacks {sorted(unknown)}")
+            for name in HOOKS:
+                _set(name, hooks.get(name))
+            yield value
+        finally:
+            for name in HOOKS:
+                _set(name, previous[name])
+    finally:
+        _BUSY.release()
+
+
+@contextmanager
+def captured_log():
+    """Collect MuJoCo's warning messages; nothing goes to ``MUJOCO_LOG.TXT`` or the console.
+
+    MuJoCo's default handler appends every warning (e.g. "Nan, Inf or huge
+    value in QACC at DOF 0") to ``MUJOCO_LOG.TXT`` in the current directory
+    and prints it. Inside this context the bindings' warning hook
+    (``mujoco.set_mju_user_warning``) appends the message to the yielded
+    list instead, and the default handler's file output is off
+    (``MjLogConfig.logto_file``) for anything that would bypass the hook.
+    The previous handler and configuration are restored on every exit.
+    MuJoCo errors are unaffected: the bindings raise them as
+    ``mujoco.FatalError``.
+
+    Yields
+    ------
+    list of str
+        The messages, in order (MuJoCo reports the first occurrence of each
+        warning kind per ``MjData``; ``d.warning`` counts them all).
+    """
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    config = mujoco.MjLogConfig.get()
+    to_file = config.logto_file
+    try:
+        config.logto_file = False
+        config.set()
+        mujoco.set_mju_user_warning(messages.append)
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(previous)
+        config.logto_file = to_file
+        config.set()
+
+
+def log_text(messages) -> str:
+    """``MUJOCO_LOG.TXT``-style text of captured messages (``WARNING: <message>`` lines, no dates)."""
+    return "".join(f"WARNING: {m}\n" for m in messages)

@@ -1,0 +1,183 @@
+"""The MuJoCo run loops: continuous control in the integrator, sampled control with a hold.
+
+Both loops step MuJoCo between record grid points (``mj_step(nstep=k)``),
+read the paper's ``x`` and the controller state ``z`` there and hand them to
+the shared :class:`~spa_mj.engines.outcome.Tape`, which checks every point
+from ``t = 0`` on. MuJoCo's own warnings (e.g. a non-finite ``qacc``) found
+at a grid point end the run too. The time is reset to the grid time after
+each chunk, so no round-off accumulates in ``d.time``.
+
+:class:`RunState` holds one run: model, data, the callback set
+(:mod:`.pycallbacks`: what computes the torque), the tape and the step plan.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from ..outcome import Tape, exception_problem
+from .model import paper_indices
+
+__all__ = ["RunState", "run_continuous", "run_sampled", "warning_counts"]
+
+_WARNING_NAMES = tuple(
+    (name, int(value)) for name, value in mujoco.mjtWarning.__members__.items() if name != "mjNWARNING"
+)
+
+
+def warning_counts(d: mujoco.MjData) -> dict[str, int]:
+    """MuJoCo's warning counters that are nonzero, name -> count."""
+    out = {}
+    for name, w in _WARNING_NAMES:
+        n = int(d.warning[w].number)
+        if n:
+            out[name] = n
+    return out
+
+
+class RunState:
+    """One MuJoCo run in progress.
+
+    Parameters
+    ----------
+    m, d : MjModel, MjData
+    cbs : callback set
+        Built by the callback-set factory for this ``m``, ``d``
+        (:class:`~spa_mj.engines.mujoco.pycallbacks.PythonCallbacks`).
+    assembly : Assembly
+    tape : Tape
+        The record grid to fill; its times must be whole multiples of
+        ``m.opt.timestep`` (checked before the run by
+        :func:`spa_mj.engines.check_supported`).
+    sampled : bool
+        ``sim.control_mode == "sampled"``.
+
+    Attributes
+    ----------
+    h : float
+        Timestep, s.
+    grid_steps : ndarray of int
+        The step index of every grid time.
+    act : ndarray or None
+        The motor's activation (a view of ``d.act``): the controller state
+        in continuous mode with ``n_z > 0``.
+    """
+
+    def __init__(self, m, d, cbs, assembly, tape: Tape, sampled: bool):
+        self.m, self.d, self.cbs, self.tape = m, d, cbs, tape
+        self.assembly = assembly
+        self.sampled = bool(sampled)
+        self.h = float(m.opt.timestep)
+        self.grid_steps = np.rint(tape.t / self.h).astype(np.int64)
+        self.n_z = int(assembly.controller.n_z)
+        self.idx = paper_indices(m)
+        if not self.sampled and self.n_z:
+            adr = int(m.actuator_actadr[m.actuator("motor").id])
+            self.act = d.act[adr : adr + self.n_z]
+        else:
+            self.act = None
+
+    def x(self) -> np.ndarray:
+        """The paper's ``x`` from ``qpos``, ``qvel``."""
+        ql, vl, qd, vd = self.idx
+        d = self.d
+        return np.array([d.qpos[ql], d.qvel[vl], d.qpos[qd], d.qvel[vd]])
+
+    def keep(self, z, u: float | None = None) -> bool:
+        """Check and keep the current grid point (MuJoCo warnings included); False: the run stopped."""
+        w = warning_counts(self.d)
+        problem = ("MuJoCo warning " + ", ".join(f"{k} (x{v})" for k, v in w.items())) if w else None
+        return self.tape.keep(self.x(), z, u, problem)
+
+    def callback_failure(self, exc: BaseException) -> None:
+        """An exception came out of ``mj_step``: a divergence, or re-raised.
+
+        It is a divergence when it was raised by the controller inside a
+        callback and :func:`~spa_mj.engines.outcome.exception_problem` says so.
+        """
+        err = getattr(self.cbs, "error", None)
+        why = None
+        if err is not None and err[0] is exc:
+            why = exception_problem(exc, err[1], (), self.tape.bound)
+        if why is None:
+            raise exc
+        self.tape.stop(float(self.d.time), why)
+
+
+def run_continuous(run: RunState, z0) -> None:
+    """Continuous control: the controller runs in the actuator callbacks at every stage.
+
+    ``z0`` (the controller's initial state) is written into ``act``; the
+    grid point ``t = 0`` is checked before the first step.
+    """
+    m, d, tape = run.m, run.d, run.tape
+    grid, grid_steps = tape.t, run.grid_steps
+    if run.act is not None:
+        run.act[:] = z0
+    z = run.act if run.act is not None else np.zeros(0)
+    if not run.keep(z.copy()):
+        return
+    try:
+        for i in range(1, grid.size):
+            k = int(grid_steps[i] - grid_steps[i - 1])
+            mujoco.mj_step(m, d, nstep=k)
+            tape.steps += k
+            d.time = grid[i]  # no round-off accumulated in the time
+            if not run.keep(z.copy()):
+                return
+    except Exception as exc:
+        run.callback_failure(exc)
+
+
+def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
+    """Sampled mode: zero-order hold at ``control_period`` = ``n_ctrl`` steps.
+
+    At each sample instant ``t_k = k T`` the controller is evaluated once at
+    ``(t_k, x(t_k), z_k)``; ``u_k`` is held over ``[t_k, t_k + T)`` (the
+    callback set's :meth:`hold`; the motor's bias callback returns it at
+    every stage) and ``z_{k+1} = z_k + T z'_k`` (forward Euler at the control
+    rate). The tape holds ``z_k`` and ``u_k`` at grid times in
+    ``[t_k, t_{k+1})``.
+    """
+    m, d, tape, cbs = run.m, run.d, run.tape, run.cbs
+    grid_steps = run.grid_steps
+    N = tape.t.size
+    h = run.h
+    T = n_ctrl * h
+    evaluate = run.assembly.controller.evaluate
+    z = np.array(z0, dtype=float)
+    z_next = z.copy()
+    u = 0.0
+    gi = 0  # next grid point to keep
+    step = 0
+    while True:
+        d.time = step * h
+        if step % n_ctrl == 0:  # sample instant t_k: z_k becomes current, u_k is held
+            z = z_next
+            x = run.x()
+            try:
+                u, zdot = evaluate(d.time, x, z)
+            except Exception as exc:
+                why = exception_problem(exc, x, z, tape.bound)
+                if why is None:
+                    raise
+                tape.stop(float(d.time), why)
+                return
+            u = float(u)
+            cbs.hold(u)
+            z_next = z + T * np.asarray(zdot, dtype=float)
+        if step == grid_steps[gi]:
+            if not run.keep(z, u):
+                return
+            gi += 1
+            if gi == N:
+                return
+        nxt = min(int(grid_steps[gi]), (step // n_ctrl + 1) * n_ctrl)
+        try:
+            mujoco.mj_step(m, d, nstep=nxt - step)
+        except Exception as exc:
+            run.callback_failure(exc)
+            return
+        tape.steps += nxt - step
+        step = nxt
