@@ -15,12 +15,13 @@ import struct
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from spa_mj import linearize as L
-from spa_mj.plant import CMDParams
+from spa_mj.plant import CMDParams, Plant
 from spa_mj.scenario import ScenarioError, load_scenario
 
 PAPER = dict(Jd=0.000425, Jl=0.3575, c11=0.004, c12=0.05, gr=4.0, k=8.45)
@@ -166,13 +167,15 @@ def test_paper_poles(paper_doc):
 
 def test_undamped_torsional_pair_is_exactly_the_formula():
     """With c11 = c12 = 0 the torsional pair is ±j sqrt(k (1/Jl + 1/(gr² Jd))) for every route."""
-    sc = _sc(*_plant_sets(OTHER))
-    sc = sc.replace(plant=dataclasses.replace(sc.plant, c11=0.0, c12=0.0))
-    p = sc.plant
+    # c11 = c12 = 0 is outside the scenario's ranges (damping > 0), so the plant is
+    # built directly; the MuJoCo route reads only scenario.plant.model, .sim, .disturbance
+    base = _sc(*_plant_sets(OTHER))
+    p = CMDParams(**{**OTHER, "c11": 0.0, "c12": 0.0})
+    sc = SimpleNamespace(plant=SimpleNamespace(model=Plant(p)), sim=base.sim, disturbance=base.disturbance)
     w0 = math.sqrt(p.k * (1 / p.Jl + 1 / (p.gr**2 * p.Jd)))
     systems = {
-        "analytic": L.analytic_system(p.params),
-        "python_control": L.python_control_system(p.params),
+        "analytic": L.analytic_system(p),
+        "python_control": L.python_control_system(p),
         "mujoco": L.mujoco_system(sc)[0],
     }
     for name, s in systems.items():

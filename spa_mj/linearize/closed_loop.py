@@ -9,7 +9,6 @@ docs/linearize.md ("Hurwitz", "Ideal closed loop", "Caveats") describes the keys
 
 from __future__ import annotations
 
-
 import control
 import numpy as np
 
@@ -119,17 +118,16 @@ def _ideal_config_default_eps() -> float:
 def ideal_controller(scenario, eps: float):
     """The ideal controller on the scenario's nominal model, its c, this ``eps``, ``xd ≡ 0``.
 
-    Built by :func:`spa_mj.assemble.make_controller` on a copy of the scenario
-    whose ``[controller]`` is the ideal kind, with a zero-amplitude sine
+    Built by :func:`spa_mj.assemble.make_controller` (the controller registry) on
+    a copy of the scenario whose ``[controller]`` is
+    ``spa_mj.controllers.ideal.IdealConfig(c, eps)``, with a zero-amplitude sine
     reference (so ``x = 0`` is the loop's equilibrium).
     """
     from ..assemble import make_controller
+    from ..controllers.ideal import IdealConfig
     from ..signals import SineReference
 
-    from ..controllers.ideal import IdealConfig
-
-    cc = IdealConfig(c=scenario.controller.c, eps=float(eps))
-    sc = scenario.replace(controller=cc)
+    sc = scenario.replace(controller=IdealConfig(c=tuple(scenario.controller.c), eps=float(eps)))
     return make_controller(sc, SineReference(0.0, scenario.reference.frequency))
 
 

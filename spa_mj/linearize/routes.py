@@ -93,37 +93,25 @@ def python_control_system(p: _plant.CMDParams, backlash: float = 0.0, x0=None, u
 def _engine():
     """The MuJoCo engine's names this module uses (the one place that knows them).
 
-    Returns a namespace with ``compile_passive(scenario) -> MjModel`` (no
-    controller state, ``n_act = 0``), ``paper_indices``, ``state_from_data``,
-    ``set_state`` and ``installed_hooks() -> list[str]`` (the MuJoCo global
-    hooks currently set).
+    Returns a namespace with ``compile_passive(scenario) -> MjModel`` (the
+    plant and sim settings of the scenario, no controller state: ``n_act = 0``),
+    ``paper_indices``, ``state_from_data``, ``set_state`` and
+    ``installed_hooks() -> list[str]`` (the MuJoCo global hooks currently set).
     """
     from types import SimpleNamespace
 
-    try:
-        from ..engines.mujoco import model as mjm  # noqa: I001 (model first: the old module has no 'model')
-        from ..engines.mujoco import callbacks as mjcb
-    except ImportError:  # the single-module engine: same names, scenario-level compile
-        import mujoco
+    from ..engines.mujoco import model as mjm
+    from ..engines.mujoco.callbacks import installed_hooks
 
-        from ..engines import mujoco as mjm
+    def compile_passive(sc):
+        return mjm.compile_model(sc.plant.model, sc.sim, n_act=0, disturbance_on=getattr(sc.disturbance, "on", "drive"))
 
-        names = ("control", "act_dyn", "act_gain", "act_bias", "passive")
-        return SimpleNamespace(
-            compile_passive=lambda sc: mjm.compile_model(sc, n_act=0),
-            paper_indices=mjm.paper_indices,
-            state_from_data=mjm.state_from_data,
-            set_state=mjm.set_state,
-            installed_hooks=lambda: [n for n in names if getattr(mujoco, f"get_mjcb_{n}")() is not None],
-        )
     return SimpleNamespace(
-        compile_passive=lambda sc: mjm.compile_model(
-            sc.plant.model, sc.sim, n_act=0, disturbance_on=getattr(sc.disturbance, "on", "drive")
-        ),
+        compile_passive=compile_passive,
         paper_indices=mjm.paper_indices,
         state_from_data=mjm.state_from_data,
         set_state=mjm.set_state,
-        installed_hooks=mjcb.installed_hooks,
+        installed_hooks=installed_hooks,
     )
 
 
