@@ -192,7 +192,7 @@ def test_backlash_keeps_the_loop_honest():
 
 def test_eps_cancels_under_the_engaged_preset():
     """With σ from α(0), the scaled input s/(ε σ6) = s b/|s(0)| does not depend on ε, and ε
-    enters SPA only through α (CONTROL.md §6): two ε give the same run."""
+    enters SPA only through α (docs/equations.md §6): two ε give the same run."""
     _, ra = run_analytic("controller.rbf.input_scale=auto", "controller.eps=0.1", "sim.t_final=3", "sim.t_steady=1")
     _, rb = run_analytic("controller.rbf.input_scale=auto", "controller.eps=0.01", "sim.t_final=3", "sim.t_steady=1")
     np.testing.assert_allclose(ra.x, rb.x, rtol=1e-6, atol=1e-9)

@@ -26,8 +26,11 @@ def simulate(assembly, callback_set=PythonCallbacks) -> Record:
     assembly : Assembly
         Read: ``plant``, ``sim``, ``controller``, ``disturbance``, ``x0``.
     callback_set : callable (m, d, assembly, sampled) -> callback set
-        What computes the torque inside MuJoCo (see
+        What computes the torque inside MuJoCo (the protocol is in
         :mod:`spa_mj.engines.mujoco.pycallbacks`); default the Python one.
+        If it has an attribute ``prepare_spec(spec, assembly, sampled)``, that
+        is called on the MjSpec before compiling (e.g. to size
+        ``spec.nuserdata`` for a native set's parameters).
 
     Returns
     -------
@@ -69,6 +72,9 @@ def simulate(assembly, callback_set=PythonCallbacks) -> Record:
 
     def build():
         spec = build_spec(assembly.plant, sim, n_act, assembly.disturbance.on)
+        prepare = getattr(callback_set, "prepare_spec", None)
+        if prepare is not None:
+            prepare(spec, assembly, sampled)
         m = compile_spec(spec)
         xml["model"] = spec.to_xml()
         d = mujoco.MjData(m)

@@ -1,8 +1,10 @@
 """The Python callback set: the controller and the disturbance in MuJoCo's actuator callbacks.
 
 A *callback set* is what the run loops (:mod:`.loops`) plug into MuJoCo. It
-is built once per run by a factory ``factory(m, d, assembly, sampled)`` and
-provides:
+is built once per run, after compiling, by a factory
+``factory(m, d, assembly, sampled)`` (the factory may also have
+``prepare_spec(spec, assembly, sampled)``, called on the MjSpec before
+compiling), and provides:
 
 ``hooks() -> dict``
     The callbacks to install, by name in
