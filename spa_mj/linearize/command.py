@@ -21,6 +21,7 @@ from pathlib import Path
 import control
 import numpy as np
 
+from ..results import atomic_folder
 from .report import build_report
 
 __all__ = ["BODE_NAME", "JSON_NAME", "bode_figure", "main"]
@@ -73,17 +74,6 @@ def bode_figure(systems: dict, path: Path, title: str = "") -> Path:
     return path
 
 
-def _results_folder(out: Path):
-    """The atomic results folder of kind ``linearize`` (docs/results.md)."""
-    import inspect
-
-    from ..results import atomic_folder
-
-    if "kind" in inspect.signature(atomic_folder).parameters:
-        return atomic_folder(out, kind="linearize")
-    return atomic_folder(out, marker=JSON_NAME)
-
-
 def main(scenario, as_json: bool = False, out: Path | None = None) -> int:
     """``spa-mj linearize``: print the report (or only its JSON), write ``out`` if given.
 
@@ -103,7 +93,7 @@ def main(scenario, as_json: bool = False, out: Path | None = None) -> int:
     int
         0, or 1 when the MuJoCo route could not be computed (the report says why).
     """
-    with (_results_folder(Path(out)) if out is not None else nullcontext()) as folder:
+    with (atomic_folder(Path(out), kind="linearize") if out is not None else nullcontext()) as folder:
         rep = build_report(scenario)
         if folder is not None:
             systems = {k: rep.systems[k] for k in ("analytic", "mujoco", "python_control") if k in rep.systems}
