@@ -1,18 +1,18 @@
 <!--
-  The coupled motor drive (CMD) of CONTROL.md section 1, with the paper's values.
+  The coupled motor drive (CMD) of docs/equations.md section 1, with the paper's values.
 
   Two bodies on parallel hinge joints (both about z):
     drive  : angle theta1 (x3), inertia Jd = 0.000425 kg m^2, viscous damping c11 = 0.004
     load   : angle theta2 (x1), inertia Jl = 0.3575   kg m^2, viscous damping c12 = 0.05
   The gear (ratio gr = 4) and the torsional spring on the load side (k = 8.45 N m/rad)
   are one fixed tendon `shaft` whose length is the spring deflection
-    L = theta1/gr - theta2 = z                       (CONTROL.md section 1)
+    L = theta1/gr - theta2 = z                       (docs/equations.md section 1)
   with stiffness k and spring length 0, so it stores k z^2 / 2 and applies
   -k z/gr to the drive and +k z to the load: exactly the two equations of section 1.
-  Backlash (a robustness addition, CONTROL.md section 1) is the tendon dead band
+  Backlash (a robustness addition, docs/equations.md section 1) is the tendon dead band
   springlength = "-b/2 b/2"; Coulomb friction is joint frictionloss. Both, and every
-  parameter, are set by MjSpec edits in spa_mj/engines/mujoco.py from [plant];
-  timestep and integrator from [sim]. The values below are the defaults.
+  parameter, are set by MjSpec edits in spa_mj/engines/mujoco/model.py from the plant;
+  timestep and integrator from the sim settings. The values below are the defaults.
 
   Inertias are explicit (inertiafromgeom="false"): the geoms are visual only and
   carry no mass, so the compiled mass matrix is exactly diag(Jd, Jl).
@@ -22,10 +22,10 @@
   Actuators:
     `motor`       on the drive. dyntype user: the controller's adaptive state z
                   lives in `act` (actdim = controller.n_z, set by the engine; the
-                  SPA controller has one state, phi-hat, CONTROL.md section 6).
+                  SPA controller has one state, phi-hat, docs/equations.md section 6).
                   gainprm 0 and biastype user: the applied torque is the bias alone,
                   u = controller torque, returned by the bias callback.
-    `disturbance` the torque d(t) (CONTROL.md section 1) on the drive (or on the
+    `disturbance` the torque d(t) (docs/equations.md section 1) on the drive (or on the
                   load, disturbance.on = "load"), also from the bias callback, so
                   it is evaluated at every integrator stage time.
 -->

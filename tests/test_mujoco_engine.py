@@ -305,6 +305,7 @@ def test_cli_simulate_writes_model_xml(tmp_path):
     cmd = [sys.executable, "-m", "spa_mj.cli", "simulate", RUN1, "--engine", "mujoco",
            "--set", "sim.t_final=0.02", "--set", "sim.t_steady=0.01", "--no-plots", "--out", str(out)]
     subprocess.run(cmd, check=True, cwd=str(tmp_path), capture_output=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]  # nothing else in the cwd
     assert (out / "model.xml").read_text(encoding="utf-8").startswith("<mujoco")
     meta = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert meta["engine"] == "mujoco" and meta["steps"] == 2000
