@@ -164,6 +164,19 @@ def test_disturbance_kernels_bit_identical(dist):
         assert dspec.kernel(q, float(t)) == dist.value(float(t)), t
 
 
+def test_nonfinite_is_returned_not_raised():
+    """Where Python raises (a zero denominator), the kernel gives inf/NaN: nothing can be
+    raised out of a MuJoCo callback, and the callbacks count non-finite evaluations."""
+    c = _controllers()["pid"]
+    spec, block = _block(c)
+    block[5] = 0.0  # tau_d = 0
+    zdot = np.zeros(2)
+    u = spec.kernel(block, 0.1, 0.3, 0.0, 0.0, 0.0, np.array([0.0, 0.0]), zdot)
+    assert not math.isfinite(u) and not math.isfinite(zdot[1])
+    q = np.asarray(native.native_disturbance_for(NoiseDisturbance()).pack(NoiseDisturbance(t_final=0.1)), dtype=float)
+    assert native.native_disturbance_for(NoiseDisturbance()).kernel(q, math.nan) == q[-1]  # no index from NaN
+
+
 def test_lookup_and_why_not():
     c = _controllers()["spa"]
     assert native.native_for(c).kind == "spa"
@@ -427,6 +440,20 @@ def test_cleared_userdata_gives_nan_not_an_uncontrolled_run():
     set_state(m, d, X0)
     _stepped(run.hooks, lambda: mujoco.mj_step(m, d, nstep=2))
     assert np.all(np.isfinite(d.act)) and np.all(np.isfinite(state_from_data(m, d)))
+
+
+def test_nonfinite_evaluations_counted_in_a_run():
+    c = _controllers()["pid"]
+    dist = NoDisturbance()
+    m, p = _model(c, dist, "RK4", 2)
+    p[int(p[L.H_CTRL]) + 5] = 0.0  # tau_d = 0: z' = (e0 - ζ)/0
+    d = mujoco.MjData(m)
+    set_state(m, d, X0)
+    run = native.install(m, d, c, dist, params=p)
+    _stepped(run.hooks, lambda: mujoco.mj_step(m, d, nstep=3))
+    count, first = run.nonfinite
+    assert count >= 1 and first == 0.0
+    assert not np.all(np.isfinite(d.act))
 
 
 # ------------------------------------------------- (d) per-MjData run state

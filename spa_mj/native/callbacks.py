@@ -38,6 +38,7 @@ from numba import carray, cfunc, njit, types
 
 from . import layout as L
 from . import memory as M
+from .kernels import JIT
 from .memory import NativeError, f64_ptr, load_f64, load_i64
 from .specs import native_disturbance_for, native_for, pack, why_not
 
@@ -71,7 +72,7 @@ def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
     SAMPLED = L.MODE_SAMPLED
     nan = math.nan
 
-    @njit(nogil=True)
+    @njit(**JIT)
     def params(m, d):
         """The run's parameter array in d->userdata, or an empty array when absent/incomplete."""
         nu = load_i64(m + ONU)
@@ -84,7 +85,7 @@ def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
             return carray(f64_ptr(d + OT), 0)
         return carray(f64_ptr(ud), int(n))
 
-    @njit(nogil=True)
+    @njit(**JIT)
     def note(P, t, u, zdot, nz):
         """Peak |u| (NaN sticks) and the non-finite count, after one evaluation."""
         a = abs(u)
@@ -102,7 +103,7 @@ def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
                 P[S_TBAD] = t
             P[S_NBAD] += 1.0
 
-    @njit(nogil=True)
+    @njit(**JIT)
     def evaluate(P, d, t, z, zdot, nz):
         qpos = load_i64(d + OQP)
         qvel = load_i64(d + OQV)
@@ -153,8 +154,8 @@ def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
         return 0.0
 
     t0 = time.perf_counter()
-    dyn = cfunc(SIGNATURE, nopython=True)(act_dyn)
-    bias = cfunc(SIGNATURE, nopython=True)(act_bias)
+    dyn = cfunc(SIGNATURE, nopython=True, error_model="numpy")(act_dyn)
+    bias = cfunc(SIGNATURE, nopython=True, error_model="numpy")(act_bias)
     return dyn, bias, time.perf_counter() - t0
 
 

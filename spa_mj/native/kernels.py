@@ -59,6 +59,12 @@ Two places need care:
   the last place in about 5% of arguments; elsewhere NumPy uses the C
   library. The kernel uses the C library's ``exp``, so on AVX-512 machines
   each ``h_j`` may differ by 1 ulp (relative 1.1e-16) from the Python path.
+
+Where Python raises (``math.exp`` overflowing, a division by zero) a kernel
+returns inf or NaN instead: an exception cannot leave a MuJoCo callback. The
+callbacks count such evaluations (``NativeRun.nonfinite``), and the
+non-finite torque makes the run diverge visibly. With valid parameters
+(ε, k, gr, τ_d, dt > 0) neither happens on a finite state.
 """
 
 from __future__ import annotations
@@ -93,10 +99,13 @@ SUM_COMPENSATED = sys.version_info >= (3, 12)
 #: Length of the surface part of a block.
 SURF = 11
 
-_JIT = dict(nogil=True, cache=False)
+#: numba options: no GIL needed; ``error_model="numpy"`` makes a division by zero
+#: give inf/NaN (as IEEE arithmetic does) instead of raising, since an exception
+#: cannot leave a MuJoCo callback (numba would print it and return 0).
+JIT = dict(nogil=True, cache=False, error_model="numpy")
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def sine_derivatives(A, w, t):
     """``(xd, xd', xd'', xd''', xd'''')`` of ``xd = A sin(w t)`` (as SineReference.derivatives)."""
     sn = A * math.sin(w * t)
@@ -105,7 +114,7 @@ def sine_derivatives(A, w, t):
     return sn, w * cs, -w2 * sn, -w2 * w * cs, w2 * w2 * sn
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def surface_eval(p, t, x1, x2, x3, x4):
     """``(e0, s, v, F)`` of the error function (as ErrorSurface.evaluate), ``p`` = SURF part."""
     a1 = p[0]
@@ -127,7 +136,7 @@ def surface_eval(p, t, x1, x2, x3, x4):
     return e0, s, v, F
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _sums(p, o, x1, x2, x3, x4, s, se, v):
     """``(Σ α̃_i, Σ α̃_i²)`` with ``α = (x1..x4, s, s/ε, v)`` and ``1/σ`` at ``p[o:o+7]`` (as RBFLayer._sums)."""
     s1 = 0.0
@@ -156,7 +165,7 @@ def _sums(p, o, x1, x2, x3, x4, s, se, v):
     return s1, s2
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def hth_terms(p, o, m, s1, s2, compensated):
     """``Σ_j exp(2k_j (s2 + lin_j s1 + c_j))`` summed as Python's ``sum`` of a list does.
 
@@ -187,7 +196,7 @@ def hth_terms(p, o, m, s1, s2, compensated):
     return f
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def spa_kernel(p, t, x1, x2, x3, x4, z, zdot):
     """SPA (docs/equations.md §6): ``u = -(1/2a²) s φ̂ hᵀh``, ``φ̂' = (γ/2a²) s² hᵀh - η φ̂``."""
     _, s, v, _ = surface_eval(p, t, x1, x2, x3, x4)
@@ -204,7 +213,7 @@ def spa_kernel(p, t, x1, x2, x3, x4, z, zdot):
     return u
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def full_rbf_kernel(p, t, x1, x2, x3, x4, z, zdot):
     """Full-weight network (docs/equations.md §7): ``u = Ŵᵀh``, ``Ŵ' = -γ h s - η Ŵ``."""
     _, s, v, _ = surface_eval(p, t, x1, x2, x3, x4)
@@ -224,14 +233,14 @@ def full_rbf_kernel(p, t, x1, x2, x3, x4, z, zdot):
     return u
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def ideal_kernel(p, t, x1, x2, x3, x4, z, zdot):
     """The desired controller (docs/equations.md §4): ``u = -(F + v + s/ε)/f4``."""
     _, s, v, F = surface_eval(p, t, x1, x2, x3, x4)
     return -(F + v + s / p[SURF]) * p[SURF + 1]
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def lqr_kernel(p, t, x1, x2, x3, x4, z, zdot):
     """LQR with flatness feed-forward (docs/equations.md §7): ``u = Td_ff - K (x - x_ref)``."""
     r0, r1, r2, r3, r4 = sine_derivatives(p[0], p[1], t)
@@ -253,7 +262,7 @@ def lqr_kernel(p, t, x1, x2, x3, x4, z, zdot):
     return u_ff - np.dot(p[8:12], dx)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def pid_kernel(p, t, x1, x2, x3, x4, z, zdot):
     """PID on the load-angle error with a filtered derivative (docs/equations.md §7)."""
     r0 = sine_derivatives(p[0], p[1], t)[0]
@@ -266,44 +275,44 @@ def pid_kernel(p, t, x1, x2, x3, x4, z, zdot):
     return -(p[2] * e0 + p[3] * integ + p[4] * de)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def no_disturbance_kernel(q, t):
     """``d(t) = 0``."""
     return 0.0
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def sine_disturbance_kernel(q, t):
     """``d(t) = amplitude sin(frequency t)``."""
     return q[0] * math.sin(q[1] * t)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def step_disturbance_kernel(q, t):
     """``d(t) = amplitude`` for ``t >= t_start``, else 0."""
     return q[0] if t >= q[1] else 0.0
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def noise_disturbance_kernel(q, t):
     """Linear interpolation of the sample table (as NoiseDisturbance.value)."""
     n = int(q[1])
     if t <= 0.0:
         return q[2]
     pos = t / q[0]
-    if pos >= n - 1:  # int(pos) >= n - 1, without converting a huge pos
+    if not pos < n - 1:  # int(pos) >= n - 1, without converting a huge (or NaN) pos
         return q[2 + n - 1]
     i = int(pos)
     w = pos - i
     return (1.0 - w) * q[2 + i] + w * q[2 + i + 1]
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _dot(a, b):
     return np.dot(a, b)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _exp_all(x, out):
     for j in range(x.size):
         out[j] = math.exp(x[j])
