@@ -13,8 +13,9 @@
     clear error, a model not built for the run is refused, a cleared
     ``userdata`` makes the callbacks return NaN (a visible divergence);
 (d) per-run state lives in each MjData: two MjData of different parameters
-    stepped alternately, and a ``mujoco.batch.Batch`` on two threads, give the
-    same trajectories as each run alone.
+    stepped alternately, a ``mujoco.batch.Batch`` on two threads (one parameter
+    set per simulation) and ``mujoco.rollout`` on two threads (one parameter set
+    per thread's MjData) give the same trajectories as each run alone.
 """
 
 from __future__ import annotations
@@ -511,3 +512,31 @@ def test_batch_on_two_threads_matches_runs_alone():
         assert np.array_equal(got, x) and np.array_equal(act[i], z)
     with pytest.raises(native.NativeError, match="other native callbacks"):
         run.params_for(m, ctrls[0], StepDisturbance(1.0, 0.1))
+
+
+def test_rollout_on_two_threads_shares_one_parameter_set():
+    """mujoco.rollout steps each thread's MjData (and leaves its userdata alone): points
+    with the same parameters and different initial states match the runs alone. Points
+    with different parameters need their own userdata rows: the Batch above."""
+    from mujoco import rollout
+
+    dist = SineDisturbance(0.3, 3.0)
+    c = _spa(20.0, 0.2)
+    x0s = [X0, [0.1, 0.5, 0.0, 0.0], [-0.3, 0.0, 0.1, 0.0], [0.05, 0.0, 0.0, 1.0]]
+    alone = [_continuous(c, dist, "RK4", 1_000, True, x0=x)[:2] for x in x0s]
+    m, p = _model(c, dist, "RK4", 1)
+    datas = [mujoco.MjData(m) for _ in range(2)]
+    runs = [native.install(m, d, c, dist, params=p) for d in datas]
+    what = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    init = np.empty((len(x0s), mujoco.mj_stateSize(m, what)))
+    for i, x in enumerate(x0s):
+        d = mujoco.MjData(m)
+        set_state(m, d, x)
+        d.act[:] = c.initial_state()
+        mujoco.mj_getState(m, d, init[i], what)
+    states, _ = _stepped(runs[0].hooks, lambda: rollout.rollout([m] * len(x0s), datas, init, nstep=1_000))
+    for i, (x, z) in enumerate(alone):
+        d = mujoco.MjData(m)
+        mujoco.mj_setState(m, d, states[i, -1], what)
+        assert np.array_equal(state_from_data(m, d), x) and np.array_equal(d.act, z)
+    assert sum(r.evaluations for r in runs) == 4 * 1_000 * len(x0s)

@@ -96,12 +96,6 @@ class Offsets(dict):
     sizeof_data: int = 0
     sizeof_model_prefix: int = 0
 
-    def data(self, name: str) -> int:
-        return self[name]
-
-    def model(self, name: str) -> int:
-        return self["model." + name]
-
     def key(self) -> tuple:
         """Hashable form (for caching compiled callbacks per layout)."""
         return tuple(sorted(self.items()))
