@@ -9,6 +9,7 @@ Runs here are 0.01-0.05 s of simulated time.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -185,6 +186,17 @@ def test_mujoco_log_goes_into_the_record_not_the_cwd(tmp_path, monkeypatch):
     assert "QVEL" in r.extra["mujoco_log"] and r.extra["mujoco_log"].startswith("WARNING: ")
     assert os.listdir(run) == []  # nothing written into the cwd
     assert (mujoco.get_mju_user_warning(), mujoco.MjLogConfig.get().logto_file) == before
+
+
+def test_captured_log_outside_a_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    m = mujoco.MjModel.from_xml_string(E.model_text())
+    d = mujoco.MjData(m)
+    d.qvel[0] = math.inf
+    with E.captured_log() as log:
+        mujoco.mj_step(m, d)
+    assert log and "QVEL" in log[0]  # (and QACC after it)
+    assert list(tmp_path.iterdir()) == [] and mujoco.get_mju_user_warning() is None
 
 
 # ------------------------------------------------------- the torque MuJoCo applied

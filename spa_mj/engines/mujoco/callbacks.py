@@ -15,7 +15,7 @@ any hook is set.
 from __future__ import annotations
 
 import threading
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 
 import mujoco
 
@@ -62,7 +62,7 @@ def running() -> bool:
 
 
 @contextmanager
-def callbacks(build):
+def callbacks(build, log: list | None = None):
     """Own MuJoCo's global hooks for the duration of a run; always restore them.
 
     Parameters
@@ -75,6 +75,10 @@ def callbacks(build):
         in :data:`HOOKS` to the callbacks to install (Python callables or
         native ``ctypes`` function objects); the hooks not named stay ``None``
         for the duration of the context.
+    log : list, optional
+        When given, MuJoCo's warnings from ``build`` on are appended to it
+        (:func:`captured_log`, under the same ownership: nothing goes to
+        ``MUJOCO_LOG.TXT`` or the console).
 
     Every hook in :data:`HOOKS` is saved on entry and restored on every exit:
     normal, an exception raised in ``build`` or inside a callback (it
@@ -94,20 +98,23 @@ def callbacks(build):
             "process-global, so runs cannot overlap (run parallel studies in separate processes)"
         )
     try:
-        previous = {name: _get(name) for name in HOOKS}
-        try:
-            for name in HOOKS:
-                _set(name, None)
-            value, hooks = build()
-            unknown = set(hooks) - set(HOOKS)
-            if unknown:
-                raise TypeError(f"unknown MuJoCo callbacks {sorted(unknown)}")
-            for name in HOOKS:
-                _set(name, hooks.get(name))
-            yield value
-        finally:
-            for name in HOOKS:
-                _set(name, previous[name])
+        with ExitStack() as stack:
+            if log is not None:
+                stack.enter_context(_capture(log))
+            previous = {name: _get(name) for name in HOOKS}
+            try:
+                for name in HOOKS:
+                    _set(name, None)
+                value, hooks = build()
+                unknown = set(hooks) - set(HOOKS)
+                if unknown:
+                    raise TypeError(f"unknown MuJoCo callbacks {sorted(unknown)}")
+                for name in HOOKS:
+                    _set(name, hooks.get(name))
+                yield value
+            finally:
+                for name in HOOKS:
+                    _set(name, previous[name])
     finally:
         _BUSY.release()
 
@@ -124,7 +131,9 @@ def captured_log():
     (``MjLogConfig.logto_file``) for anything that would bypass the hook.
     The previous handler and configuration are restored on every exit.
     MuJoCo errors are unaffected: the bindings raise them as
-    ``mujoco.FatalError``.
+    ``mujoco.FatalError``. A run captures its own warnings through
+    ``callbacks(build, log)``; this context is for MuJoCo work outside a run
+    (e.g. a finite-difference linearization).
 
     Yields
     ------
@@ -133,6 +142,12 @@ def captured_log():
         warning kind per ``MjData``; ``d.warning`` counts them all).
     """
     messages: list[str] = []
+    with _capture(messages):
+        yield messages
+
+
+@contextmanager
+def _capture(messages: list):
     previous = mujoco.get_mju_user_warning()
     config = mujoco.MjLogConfig.get()
     to_file = config.logto_file
@@ -140,7 +155,7 @@ def captured_log():
         config.logto_file = False
         config.set()
         mujoco.set_mju_user_warning(messages.append)
-        yield messages
+        yield
     finally:
         mujoco.set_mju_user_warning(previous)
         config.logto_file = to_file

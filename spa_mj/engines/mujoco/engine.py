@@ -10,7 +10,7 @@ import numpy as np
 from ...record import Record, record_grid
 from .. import require_supported
 from ..outcome import FP_RAISE, Tape, finish
-from .callbacks import callbacks, captured_log, log_text
+from .callbacks import callbacks, log_text
 from .loops import RunState, run_continuous, run_sampled, warning_counts
 from .model import build_spec, compile_spec, set_state
 from .pycallbacks import PythonCallbacks
@@ -82,7 +82,8 @@ def simulate(assembly, callback_set=PythonCallbacks) -> Record:
         return (m, d, cbs), cbs.hooks()
 
     wall0 = time.perf_counter()
-    with captured_log() as log, callbacks(build) as (m, d, cbs):
+    log: list[str] = []
+    with callbacks(build, log) as (m, d, cbs):
         run = RunState(m, d, cbs, assembly, tape, sampled)
         set_state(m, d, assembly.x0)
         d.time = 0.0
