@@ -74,7 +74,8 @@ def bench_mujoco(t_final: float = 0.1, repeat: int = 3) -> dict[str, float]:
     for integ in ("Euler", "RK4"):
         sc = load_scenario(None, ["controller.rbf.input_scale=auto", "sim.engine=mujoco",
                                   f"sim.integrator={integ}", f"sim.t_final={t_final}", "sim.t_steady=0"])
-        m = mj.compile_model(sc)
+        a = assemble(sc)
+        m = mj.compile_model(a.plant, a.sim)
         d = mujoco.MjData(m)
         nstep = int(round(t_final / m.opt.timestep))
         out[f"bare_{integ}"] = _best(lambda: mujoco.mj_step(m, d, nstep), repeat) / nstep * 1e6
