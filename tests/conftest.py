@@ -1,8 +1,16 @@
-"""Shared fixtures: scenarios built from the paper's defaults with overrides."""
+"""Shared fixtures: scenarios built from the paper's defaults with overrides.
+
+Every test runs in a fresh empty working directory (:func:`_fresh_cwd`): a test
+that finds a repository file through the working directory fails wherever it
+runs, and nothing a test writes by default (``results/``, a MuJoCo log) can
+land in the checkout. Repository files are found from ``__file__``
+(:data:`REPO`).
+"""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -11,6 +19,16 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 from spa_mj.assemble import assemble  # noqa: E402
 from spa_mj.engines.analytic import simulate as simulate_analytic  # noqa: E402
 from spa_mj.scenario import load_scenario  # noqa: E402
+
+
+#: The repository root, found from this file (never from the working directory).
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _fresh_cwd(tmp_path_factory, monkeypatch):
+    """Run the test in an empty directory of its own (not its ``tmp_path``)."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
 
 
 def scenario(*overrides: str):

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from spa_mj import cli, results
 from spa_mj.scenario import load_scenario, to_toml
+
+REPO = Path(__file__).resolve().parents[1]
 
 BAD = [
     # (file body, key the message must name, a word it must contain)
@@ -84,7 +88,8 @@ def test_subprocess_no_traceback(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text("[controller]\nc = [27, 1, 1]\n")
     p = subprocess.run([sys.executable, "-m", "spa_mj.cli", "simulate", str(f), "--out", str(tmp_path / "r")],
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": str(REPO)})
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert "controller.c" in p.stderr and str(f) in p.stderr
