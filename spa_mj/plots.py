@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,11 +26,17 @@ def plot_run(record, out_dir: str | Path, title: str | None = None) -> list[Path
 
     Returns the paths written.
     """
+    with warnings.catch_warnings():  # e.g. "no positive values" for hᵀh of a run stopped at t = 0
+        warnings.simplefilter("ignore")
+        return _plot_run(record, Path(out_dir), title)
+
+
+def _plot_run(record, out: Path, title: str | None) -> list[Path]:
     plt = pyplot()
-    out = Path(out_dir)
     title = title or f"{record.controller} on {record.engine}"
     if record.diverged:
-        title += f" (diverged at t = {record.diverged_at:.4g} s)"
+        at = "?" if record.diverged_at is None else f"{record.diverged_at:.4g}"
+        title += f" (diverged at t = {at} s)"
     t = record.t
     paths = []
 
