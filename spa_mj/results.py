@@ -254,8 +254,13 @@ def _remove_output(folder: Path) -> None:
 
 
 def _clean_stale(target: Path) -> None:
-    """Remove ``target``'s stale temporaries (call while holding its claim)."""
+    """Remove ``target``'s stale temporaries (call while holding its claim).
+
+    An earlier output moved aside by a writer that died before its new folder
+    was in place is put back as ``target`` when ``target`` is missing.
+    """
     tmp, old = f".{target.name}{_TMP}", f".{target.name}{_OLD}"
+    olds = []
     for entry in os.scandir(target.parent):
         if entry.name.startswith(tmp):
             if entry.is_dir(follow_symlinks=False):
@@ -263,7 +268,12 @@ def _clean_stale(target: Path) -> None:
             else:
                 os.unlink(entry.path)
         elif entry.name.startswith(old) and entry.is_dir(follow_symlinks=False):
-            _remove_output(Path(entry.path))
+            olds.append(Path(entry.path))
+    if olds and not os.path.lexists(target):
+        olds.sort(key=lambda p: p.stat().st_mtime)
+        os.rename(olds.pop(), target)
+    for p in olds:
+        _remove_output(p)
 
 
 def clean_stale_in(folder: Path) -> None:
@@ -309,13 +319,14 @@ class _Claimed:
             raise OutFolderError(f"{t}: cannot write an output over the filesystem root")
         self.target = t
         try:
-            for p in reversed([t.parent, *t.parent.parents]):
-                if not os.path.lexists(p):
-                    os.mkdir(p)
-                    self.made.append(p)
-            if not t.parent.is_dir():
-                raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(t.parent))
-            self.claim = _Claim(t).acquire()
+            for attempt in range(3):
+                self._make_parents(t)
+                try:
+                    self.claim = _Claim(t).acquire()
+                    break
+                except FileNotFoundError:  # another writer removed a parent it had made: again
+                    if attempt == 2:
+                        raise
             _clean_stale(t)
             why = _foreign(t, self.kind)
             if why:
@@ -328,6 +339,18 @@ class _Claimed:
             where = getattr(exc, "filename", None) or t
             raise OutFolderError(f"{t}: cannot write there ({getattr(exc, 'strerror', None) or exc}: {where})") from None
         return t
+
+    def _make_parents(self, t: Path) -> None:
+        """Create the missing parents of ``t``, remembering which (removed again on failure)."""
+        for p in reversed([t.parent, *t.parent.parents]):
+            if not os.path.lexists(p):
+                try:
+                    os.mkdir(p)
+                    self.made.append(p)
+                except FileExistsError:  # made by a concurrent writer
+                    pass
+        if not t.parent.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(t.parent))
 
     def _close(self) -> None:
         if self.claim is not None:

@@ -266,6 +266,19 @@ def test_a_second_writer_is_refused_and_stale_temporaries_are_cleaned(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == [".other.spa-mj-tmp-x", "out"]
 
 
+def test_an_output_moved_aside_by_a_dead_writer_is_put_back(tmp_path):
+    """A writer killed between moving the earlier output aside and renaming the new one
+    into place leaves ``.out.spa-mj-old-*`` and no ``out``: the next writer restores it,
+    so that a run that then fails still leaves the earlier output."""
+    out = tmp_path / "out"
+    _publish(out, {"a.txt": "earlier"})
+    os.rename(out, tmp_path / ".out.spa-mj-old-999-dead")
+    with pytest.raises(RuntimeError):
+        with atomic_folder(out, "run"):
+            raise RuntimeError("the run failed")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (out / "a.txt").read_text() == "earlier"
+
+
 def test_kill_9_mid_run_leaves_a_temporary_the_next_run_removes(tmp_path):
     """A simulate killed by SIGKILL inside its run leaves its temporary folder and
     claim file; the claim died with the process, so the next run into the same
