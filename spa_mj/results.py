@@ -96,8 +96,8 @@ class _Claim:
         self.fd: int | None = None
 
     def acquire(self) -> "_Claim":
-        while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        for _ in range(100):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NONBLOCK, 0o644)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -114,6 +114,7 @@ class _Claim:
                 self.fd = fd
                 return self
             os.close(fd)  # locked a file its holder had already unlinked: retry
+        raise OutFolderError(f"{self.target} is being written by another spa-mj process")
 
     def release(self) -> None:
         if self.fd is None:

@@ -307,6 +307,27 @@ def test_kill_9_mid_run_leaves_a_temporary_the_next_run_removes(tmp_path):
     assert sorted(q.name for q in tmp_path.iterdir()) == ["run"]
 
 
+def test_sigterm_mid_run_removes_the_temporary(tmp_path):
+    """SIGTERM unwinds like Ctrl-C: the temporary folder and the claim are removed at once."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "MPLBACKEND": "Agg"}
+    p = subprocess.Popen([sys.executable, "-m", "spa_mj.cli", "simulate", "--set", "sim.t_final=20",
+                          "--no-plots", "--out", "run"], cwd=tmp_path, env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(q.name.startswith(".run.spa-mj-tmp-") for q in tmp_path.iterdir()):
+            assert p.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 128 + signal.SIGTERM and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
 RACER = """
 import contextlib, io, json, random, sys, time
 from pathlib import Path
