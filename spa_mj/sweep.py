@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ScenarioError
-from .results import atomic_folder, read_manifest, study_folder, write_text_atomic
+from .folders import atomic_folder, read_manifest, study_folder, write_text_atomic
 
 __all__ = ["MAX_POINTS", "load_sweep", "run_sweep", "point_id"]
 

@@ -1,6 +1,6 @@
 """The plumbing under every command: metrics on hand-built records (closed forms),
-the record grid, results folders (manifest, replacement rules, claims, races,
-``kill -9``) and the files of one run."""
+the record grid, output folders (spa_mj.folders: manifest, replacement rules,
+claims, races, ``kill -9``) and the files of one run (spa_mj.results)."""
 
 from __future__ import annotations
 
@@ -217,16 +217,16 @@ def test_an_exception_leaves_the_earlier_output_and_no_temporary(tmp_path):
 def test_a_failed_rename_restores_the_earlier_output(tmp_path, monkeypatch):
     out = tmp_path / "out"
     _publish(out, {"a.txt": "1"})
-    import spa_mj.results as results
+    import spa_mj.folders as folders
 
     real = os.rename
 
     def failing(src, dst):
-        if results._TMP in str(src):
+        if folders._TMP in str(src):
             raise OSError(28, "No space left on device")
         return real(src, dst)
 
-    monkeypatch.setattr(results.os, "rename", failing)
+    monkeypatch.setattr(folders.os, "rename", failing)
     with pytest.raises(OSError):
         _publish(out, {"a.txt": "2"})
     monkeypatch.undo()
