@@ -144,7 +144,7 @@ def _safe_relative(rel: str) -> bool:
 
 def _write_manifest(folder: Path, kind: str, files: list[str]) -> None:
     doc = {"written_by": f"spa-mj {__version__}", "kind": kind, "files": sorted(files)}
-    (folder / MANIFEST).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    write_text_atomic(folder / MANIFEST, json.dumps(doc, indent=2) + "\n")
 
 
 def _files_in(folder: Path) -> list[str]:
@@ -290,7 +290,7 @@ class _Claimed:
 
     def _open(self) -> Path:
         try:
-            t = Path(os.fsdecode(self.given)).expanduser().resolve()
+            t = Path(os.fsdecode(self.given)).resolve()
         except (OSError, ValueError, RuntimeError) as exc:
             raise OutFolderError(f"{self.given}: not a usable folder name ({exc})") from None
         if t.parent == t or not t.name:
@@ -401,7 +401,9 @@ class atomic_folder(_Claimed):
         _write_manifest(self.tmp, self.kind, self.files)
         why = _foreign(t, self.kind)  # re-checked: something may have appeared during the run
         if why:
-            raise OutFolderError(f"{t}: {why}; refusing to replace it (the new output is discarded)")
+            kept = t.with_name(f"{t.name}.new-{secrets.token_hex(3)}")
+            os.rename(self.tmp, kept)
+            raise OutFolderError(f"{t}: {why}; refusing to replace it (the new output is in {kept})")
         old = None
         if os.path.lexists(t):
             old = t.with_name(f".{t.name}{_OLD}{os.getpid()}-{secrets.token_hex(4)}")

@@ -233,7 +233,7 @@ def test_a_failed_rename_restores_the_earlier_output(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (out / "a.txt").read_text() == "1"
 
 
-def test_a_file_added_during_the_run_is_kept(tmp_path):
+def test_a_file_added_during_the_run_is_kept_and_so_is_the_new_output(tmp_path):
     out = tmp_path / "out"
     _publish(out, {"a.txt": "1"})
     with pytest.raises(OutFolderError, match="thesis.tex"):
@@ -241,7 +241,8 @@ def test_a_file_added_during_the_run_is_kept(tmp_path):
             (tmp / "a.txt").write_text("2")
             (out / "thesis.tex").write_text("written while the run was going")
     assert _listing(out) == ["a.txt", MANIFEST, "thesis.tex"] and (out / "a.txt").read_text() == "1"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    new = [p for p in tmp_path.iterdir() if p.name != "out"]  # the run's output is not lost either
+    assert len(new) == 1 and new[0].name.startswith("out.new-") and (new[0] / "a.txt").read_text() == "2"
 
 
 # ------------------------------------------------------------------ claims
