@@ -238,3 +238,38 @@ def test_whole_section_values_give_each_controller_its_own_keys(tmp_path):
     bad = _write(tmp_path, SHORT + '[grid]\n"controller" = [{kind = "lqr", kp = 2.0}]\n', "bad.toml")
     with pytest.raises(ScenarioError, match="controller.kp"):
         load_sweep(bad)
+
+
+def test_a_sweep_killed_mid_study_resumes_and_cleans_up(tmp_path):
+    """kill -9 of a sweep after its first point: the completed point is kept and
+    resumed, the dead point's temporary and the claims are cleaned by the next run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    f = _write(tmp_path, '[set]\n"sim.t_final" = 3.0\n"sim.t_steady" = 1.0\n[grid]\n"plant.k" = [7.0, 8.0, 9.0]\n')
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "MPLBACKEND": "Agg"}
+    p = subprocess.Popen([sys.executable, "-m", "spa_mj.cli", "sweep", str(f), "--executor", "serial", "--out",
+                          str(out)], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "runs").is_dir() or not any(not q.name.startswith(".") for q in (out / "runs").iterdir()):
+            assert p.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    done = [q.name for q in (out / "runs").iterdir() if not q.name.startswith(".")]
+    assert len(done) >= 1
+    rows = run_sweep(f, out, executor="serial", **QUIET)
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    assert sum(bool(r.get("resumed")) for r in rows) == len(done) < 3
+    left = [q.name for d in (tmp_path, out, out / "runs") for q in d.iterdir() if q.name.startswith(".")]
+    assert left == []
+    assert sorted(q.name for q in (out / "runs").iterdir()) == sorted(r["folder"][5:] for r in rows)
