@@ -52,7 +52,7 @@ BAD = [
 @pytest.mark.parametrize("body,key,word", BAD)
 def test_bad_input_exits_2_naming_the_key(tmp_path, capsys, body, key, word):
     f = tmp_path / "bad.toml"
-    f.write_text(body)
+    f.write_text(body, encoding="utf-8")
     out = tmp_path / "res"
     rc = cli.main(["simulate", str(f), "--out", str(out), "--no-plots"])
     err = capsys.readouterr().err
@@ -86,7 +86,7 @@ def test_missing_file_exits_2(tmp_path, capsys):
 
 def test_subprocess_no_traceback(tmp_path):
     f = tmp_path / "bad.toml"
-    f.write_text("[controller]\nc = [27, 1, 1]\n")
+    f.write_text("[controller]\nc = [27, 1, 1]\n", encoding="utf-8")
     p = subprocess.run([sys.executable, "-m", "spa_mj.cli", "simulate", str(f), "--out", str(tmp_path / "r")],
                        capture_output=True, text=True, timeout=120, cwd=tmp_path,
                        env={**os.environ, "PYTHONPATH": str(REPO)})
@@ -98,13 +98,13 @@ def test_subprocess_no_traceback(tmp_path):
 
 def test_override_sets_any_key_and_resolved_scenario_round_trips(tmp_path):
     f = tmp_path / "s.toml"
-    f.write_text('[plant]\nk = 9.0\n[controller.rbf]\ninput_scale = "auto"\n')
+    f.write_text('[plant]\nk = 9.0\n[controller.rbf]\ninput_scale = "auto"\n', encoding="utf-8")
     sc = load_scenario(f, ["sim.t_final=2", "sim.t_steady=1", "controller.rbf.width=[5,5,5,5,5,5,5,5,4]",
                            "sim.engine=analytic", "disturbance.on=load"])
     assert sc.sim.t_final == 2.0 and sc.plant.k == 9.0 and sc.nominal.k == 9.0  # nominal defaults to plant
     assert sc.controller.rbf.width[-1] == 4.0 and sc.disturbance.on == "load"
     again = tmp_path / "again.toml"
-    again.write_text(to_toml(sc))
+    again.write_text(to_toml(sc), encoding="utf-8")
     sc2 = load_scenario(again)
     assert sc2.replace(source=sc.source) == sc
 
@@ -126,7 +126,7 @@ def test_simulate_writes_a_complete_results_folder(tmp_path, capsys):
                      "trajectory.npz"]
     manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
     assert manifest["kind"] == "run" and manifest["files"] == [n for n in names if n != "manifest.json"]
-    doc = json.loads((out / "metrics.json").read_text())
+    doc = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     for key in ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy", "final_adaptive",
                 "diverged", "diverged_at", "engine", "controller", "wall_time_s", "steps", "versions"):
         assert key in doc
@@ -142,10 +142,10 @@ def test_simulate_writes_a_complete_results_folder(tmp_path, capsys):
     # the resolved scenario reproduces the run exactly
     out2 = tmp_path / "again"
     assert cli.main(["simulate", str(out / "scenario.toml"), "--out", str(out2), "--no-plots"]) == 0
-    doc2 = json.loads((out2 / "metrics.json").read_text())
+    doc2 = json.loads((out2 / "metrics.json").read_text(encoding="utf-8"))
     for key in ("rms_error_ss", "iae", "max_abs_u", "control_energy", "final_adaptive"):
         assert doc2[key] == doc[key]
-    assert tomllib.loads((out / "scenario.toml").read_text())["sim"]["t_final"] == 2.0
+    assert tomllib.loads((out / "scenario.toml").read_text(encoding="utf-8"))["sim"]["t_final"] == 2.0
 
 
 def test_results_without_network_have_nan_hh_and_no_adaptive(tmp_path):
@@ -154,14 +154,14 @@ def test_results_without_network_have_nan_hh_and_no_adaptive(tmp_path):
                      "sim.t_steady=0.5", "--out", str(out), "--no-plots"]) == 0
     tr = np.load(out / "trajectory.npz")
     assert tr["adaptive"].shape == (tr["t"].size, 0) and np.all(np.isnan(tr["hh"]))
-    assert json.loads((out / "metrics.json").read_text())["final_adaptive"] is None
+    assert json.loads((out / "metrics.json").read_text(encoding="utf-8"))["final_adaptive"] is None
 
 
 def test_failed_write_leaves_nothing_and_keeps_old_folder(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
     args = ["simulate", "--set", "sim.t_final=0.5", "--set", "sim.t_steady=0.2", "--out", str(out)]
     assert cli.main(args + ["--no-plots"]) == 0
-    before = (out / "metrics.json").read_text()
+    before = (out / "metrics.json").read_text(encoding="utf-8")
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
@@ -170,7 +170,7 @@ def test_failed_write_leaves_nothing_and_keeps_old_folder(tmp_path, monkeypatch,
     assert cli.main(args) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["spa-mj: internal error: RuntimeError: disk full"]
-    assert (out / "metrics.json").read_text() == before
+    assert (out / "metrics.json").read_text(encoding="utf-8") == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
@@ -180,7 +180,7 @@ def test_diverged_simulate_exits_1_and_reports(tmp_path, capsys):
                    "sim.divergence_bound=100", "--set", "disturbance.kind=none", "--out", str(out), "--no-plots"])
     assert rc == 1
     assert "DIVERGED at t =" in capsys.readouterr().out
-    doc = json.loads((out / "metrics.json").read_text())
+    doc = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert doc["diverged"] is True and doc["diverged_at"] > 0
 
 
@@ -202,7 +202,7 @@ def test_versions_are_the_installed_ones():
 def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys, monkeypatch, where):
     """An --out that cannot be written is one line and exit 2, found before anything runs."""
     blocker = tmp_path / "file"
-    blocker.write_text("not a folder")
+    blocker.write_text("not a folder", encoding="utf-8")
     out = {"under_a_file": blocker / "sub" / "run", "proc": "/proc/spa-mj-test/run", "file_itself": blocker}[where]
     import spa_mj.engines as engines
 
@@ -215,7 +215,7 @@ def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys, monkeypatch,
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1, err
     assert str(out) in err[0]
-    assert blocker.read_text() == "not a folder"
+    assert blocker.read_text(encoding="utf-8") == "not a folder"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
@@ -225,7 +225,7 @@ def test_out_never_replaces_a_foreign_folder(tmp_path, capsys):
     folder is replaced."""
     thesis = tmp_path / "thesis"
     thesis.mkdir()
-    (thesis / "chapter1.tex").write_text("precious")
+    (thesis / "chapter1.tex").write_text("precious", encoding="utf-8")
     args = ["--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1", "--no-plots"]
     assert cli.main(["simulate", *args, "--out", str(thesis)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -236,7 +236,7 @@ def test_out_never_replaces_a_foreign_folder(tmp_path, capsys):
     run = tmp_path / "run"
     assert cli.main(["simulate", *args, "--out", str(run)]) == 0
     assert cli.main(["simulate", *args, "--set", "sim.t_final=0.3", "--out", str(run)]) == 0
-    assert json.loads((run / "metrics.json").read_text())["t_final"] == 0.3
+    assert json.loads((run / "metrics.json").read_text(encoding="utf-8"))["t_final"] == 0.3
     # an output of another kind is not replaced either
     assert cli.main(["reproduce", "--quick", "--no-plots", "--out", str(run)]) == 2
     assert "'run' output, not a 'reproduce' one" in capsys.readouterr().err
@@ -249,19 +249,19 @@ def test_a_user_file_beside_results_is_never_replaced(tmp_path, capsys):
     args = ["--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1", "--no-plots"]
     legacy = tmp_path / "legacy"
     legacy.mkdir()
-    (legacy / "metrics.json").write_text("{}")
-    (legacy / "thesis.tex").write_text("precious")
+    (legacy / "metrics.json").write_text("{}", encoding="utf-8")
+    (legacy / "thesis.tex").write_text("precious", encoding="utf-8")
     assert cli.main(["simulate", *args, "--out", str(legacy)]) == 2
     assert sorted(p.name for p in legacy.iterdir()) == ["metrics.json", "thesis.tex"]
     run = tmp_path / "run"
     assert cli.main(["simulate", *args, "--out", str(run)]) == 0
     before = {p.name: p.read_bytes() for p in run.iterdir()}
-    (run / "thesis.tex").write_text("precious")
+    (run / "thesis.tex").write_text("precious", encoding="utf-8")
     capsys.readouterr()
     assert cli.main(["simulate", *args, "--out", str(run)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "thesis.tex" in err[0] and "did not write" in err[0]
-    assert (run / "thesis.tex").read_text() == "precious"
+    assert (run / "thesis.tex").read_text(encoding="utf-8") == "precious"
     assert {p.name: p.read_bytes() for p in run.iterdir() if p.name != "thesis.tex"} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["legacy", "run"]
 

@@ -11,7 +11,7 @@ from spa_mj.reproduce import RUNS
 def test_reproduce_quick_writes_report(tmp_path, capsys):
     out = tmp_path / "rep"
     assert cli.main(["reproduce", "--quick", "--no-plots", "--out", str(out)]) == 0
-    rows = json.loads((out / "summary.json").read_text())
+    rows = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert [r["name"] for r in rows] == [r.name for r in RUNS]
     by = {r["name"]: r for r in rows}
     # the paper's literal settings never engage the network (docs/equations.md §5)
@@ -19,7 +19,7 @@ def test_reproduce_quick_writes_report(tmp_path, capsys):
     assert by["run1_engaged"]["max_hh"] > 1e-3
     for r in rows:
         assert (out / r["name"] / "metrics.json").exists()
-    report = (out / "report.md").read_text()
+    report = (out / "report.md").read_text(encoding="utf-8")
     assert "run1_engaged" in report and "Claims" in report
 
 

@@ -135,7 +135,7 @@ def test_write_text_atomic_leaves_no_temporary(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "replace", lambda *a: (_ for _ in ()).throw(OSError(28, "No space left on device")))
     with pytest.raises(OSError):
         write_text_atomic(tmp_path / "a.txt", "two")
-    assert [p.name for p in tmp_path.iterdir()] == ["a.txt"] and (tmp_path / "a.txt").read_text() == "one"
+    assert [p.name for p in tmp_path.iterdir()] == ["a.txt"] and (tmp_path / "a.txt").read_text(encoding="utf-8") == "one"
 
 
 # ------------------------------------------------------ replacement rules
@@ -158,7 +158,7 @@ def test_replacement_removes_only_what_the_manifest_lists(tmp_path):
     assert read_manifest(out) == {"written_by": read_manifest(out)["written_by"], "kind": "run",
                                   "files": ["a.txt", "sub/b.txt"]}
     _publish(out, {"a.txt": "3"})  # the earlier output goes entirely, sub/ included
-    assert _listing(out) == ["a.txt", MANIFEST] and (out / "a.txt").read_text() == "3"
+    assert _listing(out) == ["a.txt", MANIFEST] and (out / "a.txt").read_text(encoding="utf-8") == "3"
     (tmp_path / "empty").mkdir()
     _publish(tmp_path / "empty", {"x": "1"})
     assert _listing(tmp_path / "empty") == [MANIFEST, "x"]
@@ -168,12 +168,12 @@ def test_replacement_removes_only_what_the_manifest_lists(tmp_path):
 
 
 @pytest.mark.parametrize("spoil,word", [
-    (lambda o: (o / "thesis.tex").write_text("mine"), "thesis.tex, which spa-mj did not write"),
+    (lambda o: (o / "thesis.tex").write_text("mine", encoding="utf-8"), "thesis.tex, which spa-mj did not write"),
     (lambda o: (o / "figs").mkdir(), "figs/, which spa-mj did not write"),
-    (lambda o: (o / "sub" / "notes.md").write_text("mine"), "sub/notes.md"),
+    (lambda o: (o / "sub" / "notes.md").write_text("mine", encoding="utf-8"), "sub/notes.md"),
     (lambda o: ((o / "a.txt").unlink(), (o / "a.txt").symlink_to("/etc/passwd")), "a.txt"),
-    (lambda o: (o / MANIFEST).write_text("{not json"), "not a spa-mj manifest"),
-    (lambda o: (o / MANIFEST).write_text('{"kind": "run", "files": ["../../etc/passwd"]}'), "not a spa-mj manifest"),
+    (lambda o: (o / MANIFEST).write_text("{not json", encoding="utf-8"), "not a spa-mj manifest"),
+    (lambda o: (o / MANIFEST).write_text('{"kind": "run", "files": ["../../etc/passwd"]}', encoding="utf-8"), "not a spa-mj manifest"),
     (lambda o: (o / MANIFEST).unlink(), "holds no manifest.json"),
 ])
 def test_a_folder_with_anything_unlisted_is_refused_and_kept(tmp_path, spoil, word):
@@ -192,7 +192,7 @@ def test_other_kinds_and_non_folders_are_refused(tmp_path):
     _publish(out, {"report.md": "r"}, kind="reproduce")
     with pytest.raises(OutFolderError, match="holds a spa-mj 'reproduce' output, not a 'run' one"):
         _publish(out, {"a": "1"})
-    (tmp_path / "file").write_text("mine")
+    (tmp_path / "file").write_text("mine", encoding="utf-8")
     with pytest.raises(OutFolderError, match="exists and is not a folder"):
         _publish(tmp_path / "file", {"a": "1"})
     with pytest.raises(OutFolderError, match="cannot write there"):
@@ -205,9 +205,9 @@ def test_an_exception_leaves_the_earlier_output_and_no_temporary(tmp_path):
     _publish(out, {"a.txt": "1"})
     with pytest.raises(RuntimeError):
         with atomic_folder(out, "run") as tmp:
-            (tmp / "a.txt").write_text("half")
+            (tmp / "a.txt").write_text("half", encoding="utf-8")
             raise RuntimeError("the run failed")
-    assert (out / "a.txt").read_text() == "1"
+    assert (out / "a.txt").read_text(encoding="utf-8") == "1"
     with pytest.raises(RuntimeError):
         with atomic_folder(tmp_path / "new" / "deeper" / "out", "run"):
             raise RuntimeError("the run failed")
@@ -230,7 +230,7 @@ def test_a_failed_rename_restores_the_earlier_output(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         _publish(out, {"a.txt": "2"})
     monkeypatch.undo()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (out / "a.txt").read_text() == "1"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (out / "a.txt").read_text(encoding="utf-8") == "1"
 
 
 def test_a_file_added_during_the_run_is_kept_and_so_is_the_new_output(tmp_path):
@@ -238,11 +238,11 @@ def test_a_file_added_during_the_run_is_kept_and_so_is_the_new_output(tmp_path):
     _publish(out, {"a.txt": "1"})
     with pytest.raises(OutFolderError, match="thesis.tex"):
         with atomic_folder(out, "run") as tmp:
-            (tmp / "a.txt").write_text("2")
-            (out / "thesis.tex").write_text("written while the run was going")
-    assert _listing(out) == ["a.txt", MANIFEST, "thesis.tex"] and (out / "a.txt").read_text() == "1"
+            (tmp / "a.txt").write_text("2", encoding="utf-8")
+            (out / "thesis.tex").write_text("written while the run was going", encoding="utf-8")
+    assert _listing(out) == ["a.txt", MANIFEST, "thesis.tex"] and (out / "a.txt").read_text(encoding="utf-8") == "1"
     new = [p for p in tmp_path.iterdir() if p.name != "out"]  # the run's output is not lost either
-    assert len(new) == 1 and new[0].name.startswith("out.new-") and (new[0] / "a.txt").read_text() == "2"
+    assert len(new) == 1 and new[0].name.startswith("out.new-") and (new[0] / "a.txt").read_text(encoding="utf-8") == "2"
 
 
 # ------------------------------------------------------------------ claims
@@ -261,7 +261,7 @@ def test_a_second_writer_is_refused_and_stale_temporaries_are_cleaned(tmp_path):
     (tmp_path / ".out.spa-mj-tmp-dead" / "trajectory.npz").write_bytes(b"half")
     _publish(tmp_path / "old", {"a.txt": "1"})
     os.rename(tmp_path / "old", tmp_path / ".out.spa-mj-old-123-abcd")
-    (tmp_path / ".out.spa-mj-lock").write_text("")
+    (tmp_path / ".out.spa-mj-lock").write_text("", encoding="utf-8")
     (tmp_path / ".other.spa-mj-tmp-x").mkdir()  # another target's: not touched
     _publish(out, {"b": "2"})
     assert sorted(p.name for p in tmp_path.iterdir()) == [".other.spa-mj-tmp-x", "out"]
@@ -277,7 +277,7 @@ def test_an_output_moved_aside_by_a_dead_writer_is_put_back(tmp_path):
     with pytest.raises(RuntimeError):
         with atomic_folder(out, "run"):
             raise RuntimeError("the run failed")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (out / "a.txt").read_text() == "earlier"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (out / "a.txt").read_text(encoding="utf-8") == "earlier"
 
 
 def test_kill_9_mid_run_leaves_a_temporary_the_next_run_removes(tmp_path):
@@ -362,7 +362,7 @@ def test_two_processes_racing_for_one_out(tmp_path):
     try:
         for p in procs:
             assert p.stdout.readline().strip() == "ready"
-        go.write_text("")
+        go.write_text("", encoding="utf-8")
         results = []
         for p in procs:
             stdout, stderr = p.communicate(timeout=300)

@@ -190,22 +190,22 @@ def test_study_folder_is_protected_and_claimed(tmp_path, capsys):
     f = _write(tmp_path, SHORT + '[grid]\n"plant.k" = [8.0]\n')
     thesis = tmp_path / "thesis"
     thesis.mkdir()
-    (thesis / "summary.csv").write_text("mine")
+    (thesis / "summary.csv").write_text("mine", encoding="utf-8")
     assert cli.main(["sweep", str(f), "--out", str(thesis)]) == 2
     assert "manifest.json" in capsys.readouterr().err
     assert [p.name for p in thesis.iterdir()] == ["summary.csv"]
-    assert (thesis / "summary.csv").read_text() == "mine"
+    assert (thesis / "summary.csv").read_text(encoding="utf-8") == "mine"
     out = tmp_path / "out"
     with study_folder(out):
         assert cli.main(["sweep", str(f), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"spa-mj: error: {out} is being written by another spa-mj process"]
     assert cli.main(["sweep", str(f), "--out", str(out)]) == 0
-    (out / "runs" / "notes.txt").write_text("mine")
+    (out / "runs" / "notes.txt").write_text("mine", encoding="utf-8")
     capsys.readouterr()
     assert cli.main(["sweep", str(f), "--out", str(out)]) == 2
     assert "notes.txt" in capsys.readouterr().err
-    assert (out / "runs" / "notes.txt").read_text() == "mine"
+    assert (out / "runs" / "notes.txt").read_text(encoding="utf-8") == "mine"
 
 
 REPO = Path(__file__).resolve().parents[1]
