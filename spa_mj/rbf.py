@@ -79,7 +79,9 @@ class RBFLayer:
         self._k = -1.0 / (2.0 * self.widths**2)
         self._lin = -2.0 * self.centers
         self._const = N_INPUTS * self.centers**2
-        # plain-float copies for hth (h_j² = exp(2 × exponent)), the SPA hot path
+        # plain-float copies: h_j = exp(k (S2 + lin S1 + const)) and, for hth,
+        # h_j² = exp(2 k (...)), the SPA hot path
+        self._h_terms = list(zip(self._k.tolist(), self._lin.tolist(), self._const.tolist()))
         self._hh_terms = list(zip((2.0 * self._k).tolist(), self._lin.tolist(), self._const.tolist()))
 
     @property
@@ -102,9 +104,16 @@ class RBFLayer:
         return s1, s2
 
     def h(self, alpha) -> np.ndarray:
-        """Hidden-layer output ``h(α)``, shape (m,), each in (0, 1]."""
+        """Hidden-layer output ``h(α)``, shape (m,), each in (0, 1].
+
+        The exponentials are the C library's (``math.exp`` per node), not NumPy's
+        vectorised ``np.exp``: on CPUs where NumPy dispatches to a SIMD exp that is
+        1 ulp off libm for some arguments, results would otherwise depend on the
+        machine, and the compiled callbacks (:mod:`spa_mj.native`) could not
+        reproduce them bit for bit.
+        """
         s1, s2 = self._sums(alpha)
-        return np.exp(self._k * (s2 + self._lin * s1 + self._const))
+        return np.array([math.exp(k * (s2 + lin * s1 + c)) for k, lin, c in self._h_terms])
 
     def h_direct(self, alpha) -> np.ndarray:
         """``h(α)`` from the textbook formula (slow reference for tests)."""
