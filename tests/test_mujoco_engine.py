@@ -140,7 +140,8 @@ def test_parity_full_rbf_20s_where_it_tracks():
     """full_rbf over the full 20 s where its loop is well conditioned: run 1 without
     the disturbance, where the full-weight network keeps tracking (steady rms
     4.4e-4 rad). Both parity bounds hold over the whole run (measured:
-    Euler 2.5e-4 rad near t = 1.1 s, RK4 1.1e-11 rad), and the steady metrics agree."""
+    Euler 2.5e-4 rad near t = 1.1 s, RK4 9.6e-10 rad, at the level of the analytic
+    run's own error at default tolerances), and the steady metrics agree."""
     sc = sc_of(kind_set("full_rbf"), 'disturbance.kind="none"')
     ra = A.simulate(assemble(sc))  # default tolerances: 1e-9 rad from a 100x tighter run
     for integrator, bound in (("Euler", 3e-4), ("RK4", 1e-5)):
