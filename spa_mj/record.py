@@ -54,6 +54,16 @@ class Record:
     steps : int
         Right-hand-side evaluations (analytic) or ``mj_step`` calls (MuJoCo).
     wall_time_s : float
+        Wall time of the integration loop alone, s (model building, compiling
+        and callback JIT are in ``setup_time_s``).
+    setup_time_s : float
+        Wall time spent before the loop: building and compiling the model,
+        compiling native callbacks, s.
+    peak_abs_u : float or None
+        The largest ``|u|`` the plant received over every evaluation the
+        integrator used (MuJoCo: every integrator stage; analytic: every
+        accepted solver step), N m. ``max_abs_u`` is the record grid's; this
+        one sees what the grid misses (None when not measured).
     extra : dict
         Engine-specific facts. MuJoCo: ``model_xml`` (the compiled model),
         ``mujoco_warnings`` (warning counters), ``mujoco_log`` (the text MuJoCo
@@ -78,6 +88,8 @@ class Record:
     reason: str | None = None
     steps: int = 0
     wall_time_s: float = 0.0
+    setup_time_s: float = 0.0
+    peak_abs_u: float | None = None
     extra: dict = field(default_factory=dict)
 
 

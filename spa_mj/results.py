@@ -9,6 +9,7 @@ re-exported here.
 from __future__ import annotations
 
 import json
+import math
 import platform
 from importlib import metadata
 from pathlib import Path
@@ -44,23 +45,31 @@ def _version(dist: str) -> str:
 # ---------------------------------------------------------- one run's files
 
 
-def metrics_document(record, scenario) -> dict:
-    """``metrics.json`` content: the metrics of docs/equations.md §8 plus run facts and versions."""
+def metrics_document(record, scenario, extra_metrics: dict | None = None) -> dict:
+    """``metrics.json`` content: the metrics of docs/equations.md §8 plus run facts and versions.
+
+    ``extra_metrics`` (e.g. ``step_check``) is merged in last.
+    """
     doc = compute_metrics(record, scenario.sim.t_steady)
+    peak = record.peak_abs_u
     doc.update(
+        peak_abs_u=None if peak is None or not math.isfinite(peak) else float(peak),
         engine=record.engine,
         controller=record.controller,
         wall_time_s=float(record.wall_time_s),
+        setup_time_s=float(record.setup_time_s),
         steps=int(record.steps),
         t_final=float(scenario.sim.t_final),
         versions=versions(),
     )
-    if "mujoco_warnings" in record.extra:
-        doc["mujoco_warnings"] = record.extra["mujoco_warnings"]
+    for name in ("callbacks", "callbacks_fallback", "integrator", "timestep", "mujoco_warnings"):
+        if name in record.extra:
+            doc[name] = record.extra[name]
+    doc.update(extra_metrics or {})
     return doc
 
 
-def write_results(record, scenario, folder: str | Path, plots: bool = True) -> dict:
+def write_results(record, scenario, folder: str | Path, plots: bool = True, extra_metrics: dict | None = None) -> dict:
     """Write one run's results INTO ``folder`` (created if missing; normally the
     folder an :class:`atomic_folder` yields).
 
@@ -77,7 +86,7 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True) -> d
 
     folder = Path(folder)
     folder.mkdir(exist_ok=True)
-    doc = metrics_document(record, scenario)
+    doc = metrics_document(record, scenario, extra_metrics)
     (folder / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     with open(folder / "trajectory.npz", "wb") as fh:
         np.savez(fh, t=record.t, x=record.x, xd=record.xd, u=record.u, s=record.s,

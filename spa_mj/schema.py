@@ -27,6 +27,7 @@ __all__ = [
     "Real",
     "Integer",
     "Choice",
+    "Boolean",
     "ListOf",
     "Either",
     "Kind",
@@ -129,6 +130,17 @@ class Choice(Check):
     def __call__(self, v):
         if not isinstance(v, str) or v not in self.allowed:
             raise ValueError(f"must be one of {', '.join(repr(a) for a in self.allowed)}, got {_brief(v)}")
+        return v
+
+
+class Boolean(Check):
+    """``true`` or ``false`` (TOML booleans only; no 0/1, no strings)."""
+
+    range = "true | false"
+
+    def __call__(self, v):
+        if not isinstance(v, bool):
+            raise ValueError(f"must be true or false, got {_brief(v)}")
         return v
 
 

@@ -23,7 +23,7 @@ from spa_mj.scenario import (
     to_toml,
 )
 from spa_mj.scenario.docs import markdown
-from spa_mj.schema import Choice, Either, Integer, ListOf, Real, is_subsection, keys_of
+from spa_mj.schema import Boolean, Choice, Either, Integer, ListOf, Real, is_subsection, keys_of
 from spa_mj.signals import DISTURBANCES
 from spa_mj.tomlfile import MAX_BYTES, MAX_DEPTH, read_toml
 
@@ -54,6 +54,8 @@ def _draw(check, rng):
         return int(rng.integers(check.lo, min(check.hi, 2**62)))
     if isinstance(check, Choice):
         return str(rng.choice(check.allowed))
+    if isinstance(check, Boolean):
+        return bool(rng.integers(2))
     if isinstance(check, ListOf):
         n = check.n if check.n is not None else int(rng.integers(1, 12))
         return [_draw(check.elem, rng) for _ in range(n)]

@@ -15,7 +15,7 @@ from typing import Any
 
 from ..controllers import CONTROLLERS, ControllerConfig
 from ..plant import PAPER, CMDParams, Plant
-from ..schema import Choice, ListOf, Real, Section, key, to_plain
+from ..schema import Boolean, Choice, ListOf, Real, Section, key, to_plain
 from ..signals import AMPLITUDE_BOUND, DISTURBANCES, FREQUENCY_BOUND, DisturbanceConfig, SineReference
 from .limits import LIMITS
 
@@ -112,6 +112,16 @@ class SimConfig(Section):
                       doc="absolute tolerance of the analytic engine")
     divergence_bound: float = key(1e6, Real(0.0, 1e300, lo_open=True), unit="rad, rad/s",
                                   doc="a run whose max |x_i| exceeds this is declared diverged (both engines)")
+    callbacks: str = key(
+        "native", Choice("native", "python"),
+        doc='MuJoCo: "native" (compiled numba callbacks; falls back to "python" with the reason recorded when '
+            'a controller or disturbance has no compiled kernel) or "python" (the readable reference path)',
+    )
+    step_check: bool = key(
+        False, Boolean(),
+        doc="rerun at half the MuJoCo timestep (analytic: rtol and atol / 100) and report the relative change "
+            "of the steady metrics as step_check in metrics.json",
+    )
 
 
 def _table(cls: type, doc: str):
