@@ -126,17 +126,22 @@ def _say(text: str = "") -> None:
 
 
 def cmd_simulate(args) -> int:
+    from . import stepcheck
     from .assemble import assemble
-    from .engines import check_supported, simulate
+    from .engines import check_supported
+    from .errors import ScenarioError
     from .results import atomic_folder, write_results
 
     sc = _load(args)
     check_supported(sc)
+    problem = stepcheck.refinement_problem(sc.plant.model, sc.sim)
+    if problem is not None:
+        raise ScenarioError(f"{sc.source}: {problem}" if getattr(sc, "source", None) else problem)
     assembly = assemble(sc)
     out = Path(args.out) if args.out else _default_out(args, sc)
     with atomic_folder(out, "run") as folder:  # refuses a bad --out before the run
-        record = simulate(assembly)
-        doc = write_results(record, sc, folder, plots=not args.no_plots)
+        record, extra = stepcheck.run(assembly)
+        doc = write_results(record, sc, folder, plots=not args.no_plots, extra_metrics=extra)
     _say(f"scenario   {sc.source}")
     _say(f"engine     {record.engine}   controller {record.controller}   "
          f"t_final {sc.sim.t_final:g} s   wall {record.wall_time_s:.2f} s   steps {record.steps}")
@@ -147,6 +152,9 @@ def cmd_simulate(args) -> int:
     _say(f"int u^2 dt         {_fmt(doc['control_energy'], ' N^2 m^2 s')}")
     _say(f"final adaptive     {_fmt(doc['final_adaptive'])}")
     _say(f"results            {out}")
+    warning = stepcheck.warning_line(extra)
+    if warning is not None:  # the run itself succeeded: the exit status is unchanged
+        print(_line(f"spa-mj: {warning}"), file=sys.stderr)
     if record.diverged:
         at = "n/a" if record.diverged_at is None else f"{record.diverged_at:.6g}"
         _say(f"DIVERGED at t = {at} s: {record.reason}")

@@ -197,14 +197,14 @@ def _run_one(job) -> dict:
     """Run one point into its folder (in a worker process). Returns its summary row."""
     index, point, scenario, folder, plots = job
     from .assemble import assemble
-    from .engines import simulate
     from .results import write_results
+    from .stepcheck import run
 
     row = {"index": index, **point, "folder": f"runs/{folder.name}"}
     try:
         with atomic_folder(folder, "run") as tmp:
-            rec = simulate(assemble(scenario))
-            doc = write_results(rec, scenario, tmp, plots=plots)
+            rec, extra = run(assemble(scenario))  # the run, and its step check when sim.step_check
+            doc = write_results(rec, scenario, tmp, plots=plots, extra_metrics=extra)
     except Exception as exc:  # one bad point must not abort the study
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500])
         return row
