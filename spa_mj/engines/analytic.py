@@ -61,7 +61,10 @@ class _Rhs:
     Raises :class:`_Stop` when the result is not finite or the controller or
     the dynamics fail on a floating-point error (or on a state that already
     fails the divergence check); any other exception propagates. ``t`` is
-    the time of the last evaluation, s.
+    the time of the last evaluation, s; ``y`` (a copy) and ``u`` (N m) are
+    its state and torque, so that the torque at an accepted step the solver
+    evaluated last (Radau evaluates ``f(t_new, y_new)`` on acceptance) is
+    read back instead of computed again (:meth:`_Run.peak_at`).
     """
 
     def __init__(self, assembly):
@@ -72,13 +75,18 @@ class _Rhs:
         self.bound = float(assembly.sim.divergence_bound)
         self.out = np.empty(4 + assembly.controller.n_z)
         self.t = 0.0
+        self.y = np.full(4 + assembly.controller.n_z, np.nan)
+        self.u = math.nan
 
     def __call__(self, t, y):
         self.t = t
+        self.u = math.nan
         out = self.out
         try:
             x = y[:4]
             u, zdot = self.evaluate(t, x, y[4:])
+            self.y[:] = y
+            self.u = u
             d_drive, d_load = self.split(t)
             out[:4] = _plant.dynamics(self.params, x, u, d_drive, d_load, self.backlash)
             out[4:] = zdot
@@ -109,8 +117,35 @@ class _Run:
         self.method = getattr(scipy.integrate, sim.method)  # an OdeSolver class: Radau, BDF, LSODA, RK45, ...
         self.rtol, self.atol = sim.rtol, sim.atol
         self.rhs = _Rhs(assembly)
+        self.u = assembly.controller.u
         self.tape = tape
         self.grid = tape.t
+        self.peak = 0.0
+        self.accepted = 0
+        self.reused = 0
+
+    def peak_at(self, t: float, y) -> None:
+        """Fold ``|u|`` at the accepted step ``(t, y)`` into :attr:`peak` (N m).
+
+        The torque is the right-hand side's own when its last evaluation was
+        at exactly this ``(t, y)``, else ``controller.u(t, x, z)``; rejected
+        trial points and Newton iterates never enter. A torque that cannot be
+        evaluated here (a floating-point failure) is left out: the run fails
+        at the next right-hand side evaluation.
+        """
+        self.accepted += 1
+        rhs = self.rhs
+        if rhs.t == t and math.isfinite(rhs.u) and np.array_equal(rhs.y, y):
+            u = rhs.u
+            self.reused += 1
+        else:
+            try:
+                u = self.u(t, y[:4], y[4:])
+            except FP_ERRORS:
+                return
+        u = abs(float(u))
+        if u > self.peak:
+            self.peak = u
 
     def steps(self, ta: float, tb: float, y, t_eval, keep):
         """Drive one solver from ``(ta, y)`` to ``tb``.
@@ -146,6 +181,7 @@ class _Run:
                     raise _Failure(self.rhs.t, f"solver failed: {exc}", t_acc, y_acc) from exc
                 if solver.status == "failed":
                     raise _Failure(solver.t, f"solver failed: {message}", solver.t, solver.y)
+                self.peak_at(solver.t, solver.y)
                 j = int(np.searchsorted(t_eval, solver.t, side="right"))
                 if j > i:
                     cols = solver.dense_output()(t_eval[i:j])
@@ -242,6 +278,7 @@ def simulate(assembly) -> Record:
         Friction or sampled control (:func:`spa_mj.engines.check_supported`).
     """
     require_supported(assembly, "analytic")
+    setup0 = time.perf_counter()
     sim = assembly.sim
     ctrl = assembly.controller
     grid = record_grid(sim.t_final, sim.record_dt)
@@ -250,6 +287,7 @@ def simulate(assembly) -> Record:
     y = np.concatenate([np.asarray(assembly.x0, dtype=float), np.asarray(ctrl.initial_state(), dtype=float)])
     cuts = [0.0] + [b for b in assembly.disturbance.breakpoints if 0.0 < b < sim.t_final] + [sim.t_final]
     wall0 = time.perf_counter()
+    setup = wall0 - setup0
     why = state_problem(y[:4], y[4:], tape.bound)
     if why is not None:
         tape.stop(0.0, why)
@@ -260,4 +298,5 @@ def simulate(assembly) -> Record:
                 if y is None or tape.stopped_at is not None:
                     break
     wall = time.perf_counter() - wall0
-    return finish(assembly, "analytic", tape, wall)
+    return finish(assembly, "analytic", tape, wall, {"accepted_steps": run.accepted}, setup_time_s=setup,
+                  peak_abs_u=run.peak if run.accepted else None)

@@ -198,13 +198,19 @@ def _torques(ctrl, t, X, Z) -> tuple[np.ndarray, int | None, str | None]:
     return U, None, None
 
 
-def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | None = None) -> Record:
+def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | None = None,
+           setup_time_s: float = 0.0, peak_abs_u: float | None = None) -> Record:
     """The :class:`~spa_mj.record.Record` of a run under the outcome contract.
 
     Computes the torque on the kept rows when the engine did not record it
     (``controller.u``, the torque the engine applied there in continuous
     mode), drops the rows from the first non-finite torque on, and sets
     ``diverged``, ``diverged_at`` (the earliest failure) and ``reason``.
+    ``wall_time_s`` is the integration loop's, ``setup_time_s`` the work
+    before it, s. ``peak_abs_u`` is the engine's own peak ``|u|`` over the
+    evaluations its integrator used, N m (see :class:`~spa_mj.record.Record`);
+    the kept grid torques are folded in, so that ``peak_abs_u >= max_abs_u``.
+    None (not measured) stays None.
     """
     n = tape.n
     t, X, Z = tape.t[:n], tape.X[:n], tape.Z[:n]
@@ -219,8 +225,11 @@ def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | 
     else:
         U = tape.U[:n]
     diverged = stopped_at is not None
+    if peak_abs_u is not None:
+        peak_abs_u = max(float(peak_abs_u), float(np.max(np.abs(U))) if U.size else 0.0)
     return make_record(
         assembly, engine, t, X, Z, u=U,
         diverged=diverged, diverged_at=stopped_at, reason=reason,
-        steps=int(tape.steps), wall_time_s=float(wall_time_s), extra=dict(extra or {}),
+        steps=int(tape.steps), wall_time_s=float(wall_time_s), setup_time_s=float(setup_time_s),
+        peak_abs_u=peak_abs_u, extra=dict(extra or {}),
     )
