@@ -97,10 +97,17 @@ def _try_pack(spec, obj) -> tuple[np.ndarray | None, str | None]:
     return block, None
 
 
+def _replaced(obj, method: str) -> str | None:
+    """Why ``obj`` is not its class's arithmetic: ``method`` replaced on the instance."""
+    if method in getattr(obj, "__dict__", {}):
+        return f"{type(obj).__name__}.{method} is replaced on this object (the kernel implements the class's)"
+    return None
+
+
 def native_for(controller) -> NativeSpec | None:
     """The compiled counterpart of ``controller``, or None (then see :func:`why_not`)."""
     spec = _CONTROLLERS.get(type(controller))
-    if spec is None or _try_pack(spec, controller)[1] is not None:
+    if spec is None or _replaced(controller, "evaluate") or _try_pack(spec, controller)[1] is not None:
         return None
     return spec
 
@@ -108,23 +115,28 @@ def native_for(controller) -> NativeSpec | None:
 def native_disturbance_for(disturbance) -> NativeDisturbance | None:
     """The compiled counterpart of ``disturbance``, or None."""
     spec = _DISTURBANCES.get(type(disturbance))
-    if spec is None or _try_pack(spec, disturbance)[1] is not None:
+    if spec is None or _replaced(disturbance, "value") or _try_pack(spec, disturbance)[1] is not None:
         return None
     return spec
 
 
 def why_not(controller, disturbance) -> str | None:
-    """Why this pair cannot run on the native callbacks (one line), or None when it can."""
+    """Why this pair cannot run on the native callbacks (one line), or None when it can.
+
+    Lookup is by exact class; an object whose ``evaluate`` (controller) or
+    ``value`` (disturbance) was replaced on the instance (instrumentation,
+    a patched law) is not its class's arithmetic and gets no kernel either.
+    """
     spec = _CONTROLLERS.get(type(controller))
     if spec is None:
         return f"no native kernel for the controller class {type(controller).__name__}"
-    err = _try_pack(spec, controller)[1]
+    err = _replaced(controller, "evaluate") or _try_pack(spec, controller)[1]
     if err is not None:
         return err
     dspec = _DISTURBANCES.get(type(disturbance))
     if dspec is None:
         return f"no native kernel for the disturbance class {type(disturbance).__name__}"
-    return _try_pack(dspec, disturbance)[1]
+    return _replaced(disturbance, "value") or _try_pack(dspec, disturbance)[1]
 
 
 def pack(controller, disturbance) -> np.ndarray:

@@ -8,9 +8,12 @@ Rooms:
   always restored by :func:`callbacks`; MuJoCo's warnings captured instead of
   written to ``MUJOCO_LOG.TXT``;
 * :mod:`.pycallbacks` — the Python callback set: one controller evaluation
-  per integrator stage, the controller state in ``act``;
+  per integrator stage, the controller state in ``act`` (the readable reference);
+* :mod:`.natcallbacks` — the native callback set (:mod:`spa_mj.native`'s
+  compiled kernels, the default ``sim.callbacks = "native"``) and the choice
+  between the two, with the fallback reason;
 * :mod:`.loops` — the continuous and sampled run loops;
-* :mod:`.engine` — :func:`simulate`.
+* :mod:`.engine` — :func:`simulate` (= :func:`build_point` + :func:`run_point`).
 
 docs/engines.md describes the engine.
 """
@@ -18,7 +21,7 @@ docs/engines.md describes the engine.
 from __future__ import annotations
 
 from .callbacks import HOOKS, CallbacksBusyError, callbacks, captured_log, installed_hooks, running
-from .engine import simulate
+from .engine import Point, build_point, run_point, simulate
 from .model import (
     INTEGRATORS,
     STICTION_SOLIMP,
@@ -31,6 +34,7 @@ from .model import (
     state_from_data,
     stiction_solref,
 )
+from .natcallbacks import NativeCallbacks, choose
 from .pycallbacks import PythonCallbacks
 
 __all__ = [
@@ -52,4 +56,9 @@ __all__ = [
     "running",
     "CallbacksBusyError",
     "PythonCallbacks",
+    "NativeCallbacks",
+    "choose",
+    "Point",
+    "build_point",
+    "run_point",
 ]

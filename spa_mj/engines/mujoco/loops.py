@@ -7,19 +7,35 @@ from ``t = 0`` on. MuJoCo's own warnings (e.g. a non-finite ``qacc``) found
 at a grid point end the run too. The time is reset to the grid time after
 each chunk, so no round-off accumulates in ``d.time``.
 
+A callback set that cannot raise (the native one) counts the evaluations
+that gave a non-finite ``u`` or ``z'``; a nonzero count found at a grid point
+ends the run at the first such stage time, with the reason the shared
+outcome rules give a floating-point failure
+(:func:`~spa_mj.engines.outcome.exception_problem`), as the Python path's
+raised error does.
+
 :class:`RunState` holds one run: model, data, the callback set
-(:mod:`.pycallbacks`: what computes the torque), the tape and the step plan.
+(:mod:`.pycallbacks`, :mod:`.natcallbacks`: what computes the torque), the
+tape and the step plan. The loops keep no global state: several runs may
+step at once in threads, each with its own ``MjData`` (:mod:`.batch`).
 """
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
+from .. import EngineError
 from ..outcome import Tape, exception_problem
 from .model import paper_indices
 
-__all__ = ["RunState", "run_continuous", "run_sampled", "warning_counts"]
+__all__ = ["RunState", "RunCancelled", "run_continuous", "run_sampled", "warning_counts"]
+
+
+class RunCancelled(EngineError):
+    """The run's ``cancel`` event was set (a batch being interrupted)."""
 
 _WARNING_NAMES = tuple(
     (name, int(value)) for name, value in mujoco.mjtWarning.__members__.items() if name != "mjNWARNING"
@@ -52,6 +68,8 @@ class RunState:
         :func:`spa_mj.engines.check_supported`).
     sampled : bool
         ``sim.control_mode == "sampled"``.
+    cancel : threading.Event, optional
+        When set, the run raises :class:`RunCancelled` at its next grid point.
 
     Attributes
     ----------
@@ -64,8 +82,11 @@ class RunState:
         in continuous mode with ``n_z > 0``.
     """
 
-    def __init__(self, m, d, cbs, assembly, tape: Tape, sampled: bool):
+    def __init__(self, m, d, cbs, assembly, tape: Tape, sampled: bool, cancel=None):
         self.m, self.d, self.cbs, self.tape = m, d, cbs, tape
+        self.cancel = cancel
+        self._warnings = d.warning.number  # a view of MuJoCo's warning counters
+        self._counts_nonfinite = hasattr(type(cbs), "nonfinite")
         self.assembly = assembly
         self.sampled = bool(sampled)
         self.h = float(m.opt.timestep)
@@ -85,10 +106,23 @@ class RunState:
         return np.array([d.qpos[ql], d.qvel[vl], d.qpos[qd], d.qvel[vd]])
 
     def keep(self, z, u: float | None = None) -> bool:
-        """Check and keep the current grid point (MuJoCo warnings included); False: the run stopped."""
-        w = warning_counts(self.d)
-        problem = ("MuJoCo warning " + ", ".join(f"{k} (x{v})" for k, v in w.items())) if w else None
-        return self.tape.keep(self.x(), z, u, problem)
+        """Check and keep the current grid point (MuJoCo warnings and the callback set's
+        non-finite evaluations included); False: the run stopped."""
+        if self.cancel is not None and self.cancel.is_set():
+            raise RunCancelled("the run was cancelled")
+        x = self.x()
+        if self._counts_nonfinite:
+            n, t_bad = self.cbs.nonfinite
+            if n:
+                exc = FloatingPointError(
+                    f"{n} compiled controller evaluation(s) gave a non-finite u or z', the first at t = {t_bad:.9g} s")
+                self.tape.stop(t_bad, exception_problem(exc, x, z, self.tape.bound))
+                return False
+        problem = None
+        if self._warnings.any():
+            w = warning_counts(self.d)
+            problem = "MuJoCo warning " + ", ".join(f"{k} (x{v})" for k, v in w.items())
+        return self.tape.keep(x, z, u, problem)
 
     def callback_failure(self, exc: BaseException) -> None:
         """An exception came out of ``mj_step``: a divergence, or re-raised.
@@ -138,14 +172,18 @@ def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
     callback set's :meth:`hold`; the motor's bias callback returns it at
     every stage) and ``z_{k+1} = z_k + T z'_k`` (forward Euler at the control
     rate). The tape holds ``z_k`` and ``u_k`` at grid times in
-    ``[t_k, t_{k+1})``.
+    ``[t_k, t_{k+1})``. The evaluation at a sample instant is the callback
+    set's ``evaluate`` when it has one (the compiled kernel), else the
+    controller's; a non-finite ``u_k`` or ``z'_k`` ends the run there, as a
+    floating-point failure.
     """
     m, d, tape, cbs = run.m, run.d, run.tape, run.cbs
     grid_steps = run.grid_steps
     N = tape.t.size
     h = run.h
     T = n_ctrl * h
-    evaluate = run.assembly.controller.evaluate
+    evaluate = getattr(cbs, "evaluate", None) or run.assembly.controller.evaluate
+    isfinite = math.isfinite
     z = np.array(z0, dtype=float)
     z_next = z.copy()
     u = 0.0
@@ -158,15 +196,18 @@ def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
             x = run.x()
             try:
                 u, zdot = evaluate(d.time, x, z)
+                u = float(u)
+                zdot = np.asarray(zdot, dtype=float)
+                if not (isfinite(u) and np.isfinite(zdot).all()):
+                    raise FloatingPointError(f"the controller gave a non-finite u = {u!r} or z' at t = {d.time:.9g} s")
             except Exception as exc:
                 why = exception_problem(exc, x, z, tape.bound)
                 if why is None:
                     raise
                 tape.stop(float(d.time), why)
                 return
-            u = float(u)
             cbs.hold(u)
-            z_next = z + T * np.asarray(zdot, dtype=float)
+            z_next = z + T * zdot
         if step == grid_steps[gi]:
             if not run.keep(z, u):
                 return

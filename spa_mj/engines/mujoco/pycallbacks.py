@@ -15,12 +15,24 @@ compiling), and provides:
 ``error``
     ``(exception, x)`` of a controller evaluation that raised inside a
     callback (``x`` the stage's plant state), else None.
+``kind``
+    What ``record.extra["callbacks"]`` reports (``"python"``, ``"native"``).
+``peak_abs_u`` (optional)
+    The largest ``|u|`` the motor received over every integrator stage so
+    far, N m (NaN once a non-finite torque was applied).
+``nonfinite`` (optional)
+    ``(count, first time)`` of evaluations that gave a non-finite ``u`` or
+    ``z'`` without raising (a compiled set); a nonzero count ends the run as
+    diverged.
+``evaluate(t, x, z)`` (optional)
+    What sampled mode calls at the sample instants (default: the controller's).
 
 The callbacks read ``x`` from ``qpos``/``qvel`` and, in continuous mode,
 the controller state ``z`` from the motor's ``act``; the loops own both.
-:class:`PythonCallbacks` is this set in Python; a native (compiled) set can
-be slotted in through :func:`~spa_mj.engines.mujoco.simulate`'s
-``callback_set`` argument with the same semantics.
+:class:`PythonCallbacks` is this set in Python; the native (compiled) set
+:class:`~spa_mj.engines.mujoco.natcallbacks.NativeCallbacks` has the same
+semantics, and any other factory can be slotted in through
+:func:`~spa_mj.engines.mujoco.simulate`'s ``callback_set`` argument.
 """
 
 from __future__ import annotations
@@ -52,7 +64,12 @@ class PythonCallbacks:
 
     Sampled mode: ``act_bias`` of ``motor`` returns the held ``u``
     (:meth:`hold`), ``disturbance`` as above.
+
+    Every ``u`` the motor's ``act_bias`` returns updates :attr:`peak_abs_u`
+    (the same values the native set's peak sees).
     """
+
+    kind = "python"
 
     def __init__(self, m, d, assembly, sampled: bool):
         ctrl = assembly.controller
@@ -72,7 +89,13 @@ class PythonCallbacks:
             self.z = np.zeros(self.n_z)
             self.act_dot = None
         self.u = 0.0
+        self.peak = 0.0  # max |u| returned by the motor's act_bias; NaN sticks
         self.error = None  # (exception, x at the failing stage)
+
+    @property
+    def peak_abs_u(self) -> float:
+        """Largest ``|u|`` over every stage so far (sampled: every applied held value), N m."""
+        return self.peak
 
     def hold(self, u: float) -> None:
         """Sampled mode: apply ``u`` (N m) until the next call."""
@@ -102,14 +125,23 @@ class PythonCallbacks:
         self.act_dot[:] = zdot
         return 0.0
 
+    def _note(self, u) -> None:
+        a = abs(u)
+        if not a <= self.peak and self.peak == self.peak:  # a larger |u|, or the first NaN
+            self.peak = a
+
     def act_bias_held(self, m, d, i):
         if i == self.motor:
-            return self.u
+            u = self.u
+            self._note(u)
+            return u
         return self.dist_value(d.time)
 
     def act_bias_eval(self, m, d, i):
         if i == self.motor:
-            return self._stage(d.time)[0]
+            u = self._stage(d.time)[0]
+            self._note(u)
+            return u
         return self.dist_value(d.time)
 
     def hooks(self) -> dict:
