@@ -202,18 +202,6 @@ def run_point(point: Point, log: list, cancel=None) -> Record:
         extra["callbacks_fallback"] = point.fallback
     if sampled:
         extra["control_period"] = n_ctrl * h
-    record = finish(assembly, "mujoco", tape, wall, extra)
-    record.setup_time_s = float(point.setup_time_s)
-    record.peak_abs_u = _peak(cbs, record)
-    return record
-
-
-def _peak(cbs, record: Record) -> float | None:
-    """The callback set's stage peak |u|, and at least the grid's max |u| (None when not measured)."""
     peak = getattr(cbs, "peak_abs_u", None)
-    if peak is None:
-        return None
-    peak = float(peak)
-    if record.u.size and peak == peak:
-        peak = max(peak, float(np.max(np.abs(record.u))))
-    return peak
+    return finish(assembly, "mujoco", tape, wall, extra, setup_time_s=float(point.setup_time_s),
+                  peak_abs_u=None if peak is None else float(peak))
