@@ -43,6 +43,27 @@ def _workers(text: str) -> int:
     return n
 
 
+_BENCH_GROUPS = ("step", "run", "threads", "eval", "analytic")  # spa_mj.bench.GROUPS, without importing it
+
+
+def _bench_repeat(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = None
+    if n is None or not 1 <= n <= 50:  # spa_mj.bench.REPEAT_RANGE
+        raise argparse.ArgumentTypeError(f"must be an integer from 1 to 50, got {text[:40]!r}")
+    return n
+
+
+def _bench_groups(text: str) -> tuple[str, ...]:
+    names = tuple(t.strip() for t in text.split(","))
+    bad = [n for n in names if n not in _BENCH_GROUPS]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown group {bad[0][:40]!r}; choose from {', '.join(_BENCH_GROUPS)}")
+    return names
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="spa-mj",
@@ -79,8 +100,14 @@ def _parser() -> argparse.ArgumentParser:
     swp.add_argument("--out", help="study folder (default: results/sweep-<file>)")
     swp.add_argument("--plots", action="store_true", help="write figures for every point")
 
-    ben = sub.add_parser("bench", help="measure the performance ratios (controller, analytic, MuJoCo)")
-    ben.add_argument("--quick", action="store_true", help="shorter measurements")
+    ben = sub.add_parser("bench", help="measure the speed ratios side by side (MuJoCo callbacks, threads, controllers)")
+    ben.add_argument("--quick", action="store_true", help="every measurement shortened (noisier figures)")
+    ben.add_argument("--json", action="store_true", help="print one JSON object with every figure instead of the table")
+    ben.add_argument("--repeat", type=_bench_repeat, default=None, metavar="N",
+                     help="rounds per figure, 1..50 (default 7; 3 with --quick)")
+    ben.add_argument("--no-swap", action="store_true", help="A B in every round (default: B A in alternate rounds)")
+    ben.add_argument("--only", type=_bench_groups, default=None, metavar="GROUPS",
+                     help="comma-separated figure groups: step, run, threads, eval, analytic (default: all)")
     return p
 
 
@@ -197,7 +224,8 @@ def cmd_sweep(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import main as bench_main
 
-    return bench_main(quick=args.quick)
+    return bench_main(quick=args.quick, as_json=args.json, repeat=args.repeat, swap=not args.no_swap,
+                      only=args.only)
 
 
 COMMANDS = {

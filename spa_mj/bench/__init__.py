@@ -1,0 +1,129 @@
+"""``spa-mj bench``: speed figures, each a ratio of two costs measured side by side in one run.
+
+The machines are shared (two cores, other jobs), so no figure is an absolute
+time compared with a number measured elsewhere: each is a ratio ``A / B``
+of two costs measured in the same process, alternately, round by round
+(:mod:`.core`), printed with the 1-minute load average before and after.
+Speed is never asserted in tests; this command is where it is checked.
+
+Figures (:func:`plans`; groups for ``--only`` in brackets):
+
+* [step] closed-loop ``mj_step`` with the native callbacks / bare
+  ``mj_step`` of the same compiled model: SPA (goal <= 1.3) and the
+  full-weight network (goal <= 1.5) under Euler and RK4; the Python
+  callbacks' ratio beside each, for comparison (no goal);
+* [run] the paper's run 1 (the defaults) on MuJoCo with
+  ``sim.callbacks = "native"``, the engine's record loop included
+  (``record.wall_time_s``) / bare stepping of as many steps (goal <= 1.5);
+* [threads] throughput on 2 threads / on 1 thread (goal >= 1.8 on a quiet
+  machine);
+* [eval] full_rbf / SPA cost per controller evaluation at 9, 81, 729
+  centres, compiled and in Python (no goal: how the cost scales);
+* [analytic] full_rbf / SPA wall time on the analytic engine (no goal).
+
+``--quick`` shortens every block and run (and defaults to fewer rounds);
+its figures are noisier.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+from .core import Figure, Goal, Pair, PairResult, Plan, Side, load_1min, machine, measure_pair, run_plan
+from .eval_figs import analytic_plan, eval_plans
+from .mujoco_figs import paper_run_plan, step_plans, threads_plan
+from .report import document, figure_lines, footer_lines, header_lines
+
+__all__ = ["GROUPS", "REPEAT_RANGE", "Side", "Pair", "Plan", "PairResult", "Goal", "Figure", "measure_pair",
+           "run_plan", "plans", "run", "main"]
+
+#: Figure groups, in the order they run.
+GROUPS = ("step", "run", "threads", "eval", "analytic")
+#: Allowed ``--repeat`` (rounds per figure).
+REPEAT_RANGE = (1, 50)
+#: Default rounds per figure: full, quick.
+DEFAULT_REPEAT = {False: 7, True: 3}
+
+# Work per block: full mode, and the factor --quick applies.
+_FULL = {
+    "step_nstep": {"Euler": 20_000, "RK4": 5_000},
+    "run_t_final": 20.0,   # s: the paper's run
+    "threads_sim_s": 0.5,  # s of simulated time per MjData (or per run_batch point)
+    "eval_compiled": 400_000,
+    "eval_python": 20_000,
+    "analytic_t_final": 5.0,
+}
+_QUICK = 0.05
+
+
+def plans(quick: bool = False, only=None) -> list[Plan]:
+    """The figures to measure, in order (``only``: a subset of :data:`GROUPS`)."""
+    f = _QUICK if quick else 1.0
+    want = set(GROUPS if only is None else only)
+    out: list[Plan] = []
+    if "step" in want:
+        out += step_plans({k: max(200, int(v * f * 2)) for k, v in _FULL["step_nstep"].items()})
+    if "run" in want:
+        out.append(paper_run_plan(1.0 if quick else _FULL["run_t_final"]))
+    if "threads" in want:
+        t = _FULL["threads_sim_s"] * f
+        nstep = int(round(t / _default_timestep()))
+        out.append(threads_plan(nstep, t))
+    if "eval" in want:
+        out += eval_plans(int(_FULL["eval_compiled"] * f), int(_FULL["eval_python"] * f))
+    if "analytic" in want:
+        out.append(analytic_plan(0.5 if quick else _FULL["analytic_t_final"]))
+    return out
+
+
+def _default_timestep() -> float:
+    from ..scenario import load_scenario
+
+    return float(load_scenario(None, []).sim.timestep)
+
+
+def run(quick: bool = False, repeat: int | None = None, swap: bool = True, only=None, progress=None) -> dict:
+    """Measure every planned figure; return the JSON document (:func:`~spa_mj.bench.report.document`).
+
+    ``progress(lines)`` is called with the header, each figure's lines as it
+    completes, and the footer (the table, streamed).
+    """
+    if repeat is None:
+        repeat = DEFAULT_REPEAT[bool(quick)]
+    lo, hi = REPEAT_RANGE
+    if not lo <= repeat <= hi:
+        raise ValueError(f"repeat must be from {lo} to {hi}")
+    mode = "quick" if quick else "full"
+    say = progress or (lambda lines: None)
+    info = machine()
+    t0 = time.perf_counter()
+    before = load_1min()
+    say(header_lines(mode, repeat, swap, info, before))
+    figures = []
+    for plan in plans(quick, only):
+        fig = run_plan(plan, repeat, swap=swap)
+        figures.append(fig)
+        say(figure_lines(fig))
+    after = load_1min()
+    elapsed = time.perf_counter() - t0
+    say(footer_lines(figures, after, elapsed))
+    return document(mode, repeat, swap, info, (before, after), elapsed, figures)
+
+
+def main(quick: bool = False, as_json: bool = False, repeat: int | None = None, swap: bool = True,
+         only=None) -> int:
+    """``spa-mj bench``: print the table (or, with ``as_json``, one JSON object).
+
+    Returns 0, or 1 when a figure could not be measured (its line says why).
+    """
+
+    def stream(lines):
+        print("\n".join(lines), flush=True)
+
+    doc = run(quick, repeat, swap, only, progress=None if as_json else stream)
+    if as_json:
+        print(json.dumps(doc, indent=2, allow_nan=False, ensure_ascii=False))
+    sys.stdout.flush()
+    return 1 if any(f["error"] for f in doc["figures"].values()) else 0

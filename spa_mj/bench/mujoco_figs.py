@@ -1,0 +1,270 @@
+"""The MuJoCo figures of ``spa-mj bench``: cost per step, the paper run, threads.
+
+Every MuJoCo block runs inside the engine's
+:func:`~spa_mj.engines.mujoco.callbacks` context (MuJoCo's hooks are
+process-global: the context clears them all, installs the block's own and
+restores them), and times only the ``mj_step`` call inside it. A *bare*
+block steps the same compiled model with no hook installed: its user
+actuators then produce no force, which costs what the drive alone costs.
+
+Controllers run with the engaged input preset (``controller.rbf.input_scale =
+"auto"``, docs/equations.md §5) so that the network's Gaussians are in their
+working range, not underflowing.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import mujoco
+import numpy as np
+
+from ..assemble import assemble
+from ..scenario import load_scenario
+from .core import Goal, Pair, Plan, Side
+
+__all__ = ["step_plans", "paper_run_plan", "threads_plan", "STEP_GOALS", "RUN_GOAL", "THREADS_GOAL"]
+
+#: Native closed-loop step / bare step, per controller kind.
+STEP_GOALS = {"spa": Goal("<=", 1.3), "full_rbf": Goal("<=", 1.5)}
+#: Paper run 1 (record loop included) / bare stepping of as many steps.
+RUN_GOAL = Goal("<=", 1.5)
+#: Throughput on 2 threads / on 1 thread (a quiet machine).
+THREADS_GOAL = Goal(">=", 1.8)
+
+_ENGAGED = "controller.rbf.input_scale=auto"
+
+
+def _mj():
+    from ..engines import mujoco as mj
+
+    return mj
+
+
+def _assembly(*overrides: str):
+    return assemble(load_scenario(None, ["sim.engine=mujoco", *overrides]))
+
+
+class _Rig:
+    """One compiled model of an assembly, as the engine builds it (continuous mode), and its MjData.
+
+    ``data(native=...)`` returns a fresh MjData at ``x0`` with the
+    controller's initial state in ``act`` and, when ``native``, the compiled
+    callbacks installed on it (parameters in its ``userdata``).
+    """
+
+    def __init__(self, a):
+        from .. import native
+
+        mj = _mj()
+        self.a = a
+        self.native = native
+        c, dist = a.controller, a.disturbance
+        self.params = native.pack(c, dist)
+        spec = mj.build_spec(a.plant, a.sim, int(c.n_z), dist.on)
+        spec.nuserdata = self.params.size
+        self.m = spec.compile()
+        self.log: list[str] = []
+
+    def data(self, native: bool = False):
+        mj = _mj()
+        m, c = self.m, self.a.controller
+        d = mujoco.MjData(m)
+        mj.set_state(m, d, self.a.x0)
+        n_z = int(c.n_z)
+        if n_z:
+            adr = int(m.actuator_actadr[m.actuator("motor").id])
+            d.act[adr : adr + n_z] = c.initial_state()
+        run = self.native.install(m, d, c, self.a.disturbance, params=self.params) if native else None
+        return d, run
+
+    def stepper(self, d, hooks: dict, nstep: int):
+        """A block: ``mj_step(nstep)`` on ``d`` with ``hooks`` installed; returns its seconds."""
+        m, callbacks, log = self.m, _mj().callbacks, self.log
+
+        def fn() -> float:
+            with callbacks(lambda: (None, hooks), log):
+                t0 = time.perf_counter()
+                mujoco.mj_step(m, d, nstep=nstep)
+                return time.perf_counter() - t0
+
+        return fn
+
+    def problems(self, d, run=None) -> list[str]:
+        """Notes on anything that makes a block's cost meaningless (a non-finite state, warnings)."""
+        out = []
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)) and np.all(np.isfinite(d.act))):
+            out.append("the state became non-finite")
+        if run is not None and run.nonfinite[0]:
+            out.append(f"{run.nonfinite[0]} non-finite controller evaluations")
+        from ..engines.mujoco.loops import warning_counts
+
+        warned = warning_counts(d)
+        if warned:
+            out.append("MuJoCo warnings " + ", ".join(f"{k} x{v}" for k, v in warned.items()))
+        return out
+
+
+def step_plans(nstep: dict[str, int]) -> list[Plan]:
+    """Closed-loop step with native and with Python callbacks / bare ``mj_step`` of the same model.
+
+    SPA and full_rbf under Euler and RK4; ``nstep`` gives the steps per
+    block by integrator. One model and three MjData (bare, native, Python)
+    serve both figures of a (controller, integrator) pair.
+    """
+    plans = []
+    for kind in ("spa", "full_rbf"):
+        for integ in ("Euler", "RK4"):
+            rig: dict = {}
+
+            def sides(kind=kind, integ=integ, n=int(nstep[integ]), rig=rig):
+                if not rig:
+                    from ..engines.mujoco.pycallbacks import PythonCallbacks
+
+                    r = _Rig(_assembly(f"controller.kind={kind}", f"sim.integrator={integ}", _ENGAGED))
+                    bare, _ = r.data()
+                    dn, run = r.data(native=True)
+                    dp, _ = r.data()
+                    py = PythonCallbacks(r.m, dp, r.a, False)
+                    rig["bare"] = (Side("bare mj_step", r.stepper(bare, {}, n), n, "step"), lambda: r.problems(bare))
+                    rig["native"] = (Side("native callbacks", r.stepper(dn, run.hooks, n), n, "step"),
+                                     lambda: r.problems(dn, run))
+                    rig["python"] = (Side("Python callbacks", r.stepper(dp, py.hooks(), n), n, "step"),
+                                     lambda: r.problems(dp))
+                return rig
+
+            def build(which, sides=sides):
+                s = sides()
+                return Pair(s[which][0], s["bare"][0], [s[which][1], s["bare"][1]])
+
+            title = f"closed-loop step, {kind}, {integ}"
+            plans.append(Plan(f"step_native_{kind}_{integ}", "step", f"{title}: native / bare",
+                              lambda b=build: b("native"), STEP_GOALS[kind]))
+            plans.append(Plan(f"step_python_{kind}_{integ}", "step", f"{title}: Python / bare",
+                              lambda b=build: b("python"), None))
+    return plans
+
+
+def paper_run_plan(t_final: float) -> Plan:
+    """Paper run 1 (the defaults) on MuJoCo with native callbacks, the engine's record loop
+    included (``record.wall_time_s``), against bare ``mj_step`` of as many steps on the same model.
+
+    ``t_final`` (s) shortens the run (the paper's is 20 s).
+    """
+
+    def build() -> Pair:
+        from ..engines import simulate
+
+        mj = _mj()
+        sc = load_scenario(None, ["sim.engine=mujoco", "sim.callbacks=native",
+                                  f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}"])
+        sim = sc.sim
+        steps = int(round(sim.t_final / sim.timestep))
+        seen: dict[str, str] = {}
+        status: list[str] = []
+
+        def run() -> float:
+            rec = simulate(assemble(sc))
+            cb = str(rec.extra.get("callbacks", "not reported by the engine"))
+            why = rec.extra.get("callbacks_fallback")
+            seen[cb] = f"{cb} ({why})" if why else cb
+            if rec.diverged or rec.steps != steps:
+                status.append(f"the run stopped after {rec.steps} of {steps} steps: {rec.reason}")
+            return rec.wall_time_s
+
+        a = assemble(sc)
+        m = mj.compile_model(a.plant, a.sim, int(a.controller.n_z), a.disturbance.on)
+        log: list[str] = []
+
+        def bare() -> float:
+            d = mujoco.MjData(m)
+            mj.set_state(m, d, a.x0)
+            with mj.callbacks(lambda: (None, {}), log):
+                t0 = time.perf_counter()
+                mujoco.mj_step(m, d, nstep=steps)
+                return time.perf_counter() - t0
+
+        def checks() -> list[str]:
+            what = f"{sim.integrator}, h = {sim.timestep:g} s, {steps} steps; callbacks that ran: "
+            return [what + ", ".join(seen.values())] + sorted(set(status))
+
+        return Pair(Side("simulate, native", run, steps, "step"), Side("bare mj_step", bare, steps, "step"), [checks])
+
+    return Plan("paper_run1_mujoco", "run", f"paper run 1 on MuJoCo, {t_final:g} s: run / bare", build, RUN_GOAL)
+
+
+def _run_batch():
+    """``spa_mj.engines.mujoco.batch.run_batch`` when the engine has it, else None."""
+    try:
+        from ..engines.mujoco.batch import run_batch
+    except ImportError:
+        return None
+    return run_batch
+
+
+def threads_plan(nstep: int, t_final: float) -> Plan:
+    """Throughput on 2 threads against 1 on the same work (SPA, the default integrator).
+
+    With the engine's batch runner (``spa_mj.engines.mujoco.batch.run_batch``)
+    the work is 4 whole runs of ``t_final`` s (γ = 5, 10, 20, 40) with
+    ``workers = 1`` and ``workers = 2``. Without it, two MjData of one model,
+    each with the native callbacks installed (parameters in its own
+    ``userdata``), step ``nstep`` steps each, one after the other on one
+    thread or at once on two (``mj_step`` releases the GIL). The figure is
+    time on 1 thread / time on 2 threads = throughput on 2 / on 1.
+    """
+    title = "batch throughput: 2 threads / 1 thread"
+    run_batch = _run_batch()
+    if run_batch is not None:
+        return Plan("threads_2_over_1", "threads", title, lambda: _batch_pair(run_batch, t_final), THREADS_GOAL)
+    return Plan("threads_2_over_1", "threads", title, lambda: _threads_pair(nstep), THREADS_GOAL)
+
+
+def _batch_pair(run_batch, t_final: float) -> Pair:
+    over = (f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}", "sim.callbacks=native", _ENGAGED)
+    points = [_assembly(*over, f"controller.gamma={g:g}") for g in (5.0, 10.0, 20.0, 40.0)]
+    stopped: list[str] = []
+
+    def side(workers: int) -> Side:
+        def fn() -> None:
+            for rec in run_batch(points, workers):
+                if rec.diverged:
+                    stopped.append(f"a point diverged: {rec.reason}")
+        return Side(f"run_batch, {workers} thread{'s' * (workers > 1)}", fn, len(points), "run")
+
+    # time on 1 thread / time on 2 threads
+    note = f"run_batch: {len(points)} runs of {t_final:g} s, SPA, {points[0].sim.integrator}"
+    return Pair(side(1), side(2), [lambda: [note] + sorted(set(stopped))])
+
+
+def _threads_pair(nstep: int) -> Pair:
+    rig = _Rig(_assembly(_ENGAGED))
+    datas = [rig.data(native=True) for _ in range(2)]
+    hooks = datas[0][1].hooks
+    m, callbacks, log = rig.m, _mj().callbacks, rig.log
+    pool = ThreadPoolExecutor(max_workers=2)
+
+    def one(d) -> None:
+        mujoco.mj_step(m, d, nstep=nstep)
+
+    def serial() -> float:
+        with callbacks(lambda: (None, hooks), log):
+            t0 = time.perf_counter()
+            for d, _ in datas:
+                one(d)
+            return time.perf_counter() - t0
+
+    def threaded() -> float:
+        with callbacks(lambda: (None, hooks), log):
+            t0 = time.perf_counter()
+            list(pool.map(one, [d for d, _ in datas]))
+            return time.perf_counter() - t0
+
+    def checks() -> list[str]:
+        notes = [f"plain threads: 2 MjData x {nstep} steps, SPA native, {rig.a.sim.integrator}"]
+        return notes + [p for d, r in datas for p in rig.problems(d, r)]
+
+    work = 2 * nstep
+    return Pair(Side("1 thread", serial, work, "step"), Side("2 threads", threaded, work, "step"), [checks],
+                close=lambda: pool.shutdown(wait=True))
