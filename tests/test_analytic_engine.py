@@ -214,3 +214,82 @@ def test_transient_torque_spike_is_hidden_by_the_record_grid():
     assert np.max(np.abs(fine.u)) > 100.0
     # the same trajectory: the fine grid's every 100th point is the coarse grid
     np.testing.assert_allclose(fine.x[::100], coarse.x, atol=1e-5)
+    # peak_abs_u sees the spike at the default tolerances, on the 1 ms grid's run
+    # (measured 325.150 N m; 325.154 at rtol 1e-10; the 1 µs grid's max |u| is 324.965)
+    assert coarse.peak_abs_u > 100.0
+    assert 0.99 * np.max(np.abs(fine.u)) <= coarse.peak_abs_u <= 1.01 * fine.peak_abs_u
+
+
+def _accepted_peak(a):
+    """max |u| over the grid and over every accepted step of a Radau solver stepped here
+    (independently of the engine), and max |u| over every right-hand-side evaluation."""
+    import scipy.integrate
+
+    from spa_mj.engines.analytic import closed_loop_rhs
+
+    f = closed_loop_rhs(a)
+    every = []
+    evaluate = f.evaluate
+
+    def logged(t, x, z):
+        u, zdot = evaluate(t, x, z)
+        every.append(abs(u))
+        return u, zdot
+
+    f.evaluate = logged
+    u_of = a.controller.u
+    y0 = np.concatenate([a.x0, a.controller.initial_state()])
+    accepted = [abs(u_of(0.0, y0[:4], y0[4:]))]
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        solver = scipy.integrate.Radau(f, 0.0, y0, a.sim.t_final, rtol=a.sim.rtol, atol=a.sim.atol)
+        while solver.status == "running":
+            solver.step()
+            accepted.append(abs(u_of(solver.t, solver.y[:4], solver.y[4:])))
+    return max(accepted), max(every)
+
+
+@pytest.mark.parametrize("overrides", [
+    ("controller.rbf.input_scale=auto", "sim.t_final=0.3", "sim.t_steady=0.1"),
+    ("controller.kind=full_rbf", "controller.rbf.input_scale=auto", "sim.t_final=0.25", "sim.t_steady=0.1"),
+], ids=["spa", "full_rbf"])
+def test_peak_abs_u_is_over_the_accepted_steps_only(overrides):
+    """The engine's peak equals max |u| over the accepted steps of an independently stepped
+    solver (and the grid), and differs from the max over every evaluation: the Newton
+    iterates and rejected trial points, which overshoot the spike, never enter."""
+    a, r = run_analytic(*overrides)
+    accepted, every = _accepted_peak(a)
+    assert r.peak_abs_u == max(accepted, float(np.max(np.abs(r.u))))
+    assert every > r.peak_abs_u
+
+
+@pytest.mark.parametrize("overrides", [
+    ("controller.kind=ideal",),
+    ("controller.kind=lqr",),
+    ("controller.kind=pid", "sim.x0=[0,0,0,0]"),
+    ("controller.rbf.input_scale=literal",),
+    ("controller.kind=full_rbf", "controller.rbf.input_scale=auto"),
+    ("controller.kind=lqr", "disturbance.kind=step", "disturbance.t_start=0.5005"),
+    ("controller.kind=pid", "controller.kp=-50", "controller.kd=0", "controller.ki=0",
+     "sim.divergence_bound=100", "disturbance.kind=none"),
+], ids=["ideal", "lqr", "pid", "spa_literal", "full_rbf", "step", "diverged"])
+def test_peak_abs_u_is_at_least_the_grid_max(overrides):
+    _, r = run_analytic(*overrides, "sim.t_final=1", "sim.t_steady=0.5")
+    assert r.peak_abs_u is not None and r.u.size > 0
+    assert r.peak_abs_u >= float(np.max(np.abs(r.u)))
+
+
+@pytest.mark.parametrize("kind", ["ideal", "lqr", "pid"])
+def test_peak_of_a_smooth_torque_is_the_grid_max_to_the_sampling_error(kind):
+    """Smooth controllers from rest, whose accepted steps are coarser than the 1 ms grid: the
+    peak is not always the grid max (measured: ideal 1.5e-7 N m above it, at an interior
+    maximum), but within the grid's sampling error of a maximum, |u''| dt²/8 <= max|Δ²u|/8."""
+    _, r = run_analytic(f"controller.kind={kind}", "sim.x0=[0,0,0,0]", "sim.t_final=3", "sim.t_steady=1")
+    assert r.extra["accepted_steps"] < r.t.size
+    grid_max = float(np.max(np.abs(r.u)))
+    bound = float(np.max(np.abs(np.diff(r.u, 2)))) / 8
+    assert grid_max <= r.peak_abs_u <= grid_max + bound
+
+
+def test_setup_time_is_separate_from_the_loop():
+    _, r = run_analytic("controller.kind=lqr", "sim.t_final=1", "sim.t_steady=0.5")
+    assert 0.0 < r.setup_time_s < r.wall_time_s

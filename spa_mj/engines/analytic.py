@@ -9,6 +9,13 @@ uniform record grid through its dense output after every step, so that a
 run that fails keeps every grid point it reached. Discontinuities of the
 disturbance (a step) are integration breakpoints.
 
+Stepping the solver here also gives the true peak torque: ``peak_abs_u`` is
+the largest ``|u|`` at the end of every accepted step (where the step
+control put the solution points, microseconds apart inside run 1's transient
+spike that the 1 ms grid misses) and at the grid points; Newton iterates and
+rejected trial points never enter. ``wall_time_s`` is the integration loop,
+``setup_time_s`` the work from the assembly to the loop.
+
 Coulomb friction is not modelled here (it is the MuJoCo engine's, through its
 constraint solver; :func:`spa_mj.engines.check_supported` refuses it);
 backlash is, as the exact dead zone of docs/equations.md §1.
@@ -270,7 +277,9 @@ def simulate(assembly) -> Record:
         point (``t = 0`` included), whose right-hand side overflows or whose
         solver fails is returned with ``diverged = True``, the time, the
         reason and the grid points before it. ``steps`` counts right-hand-side
-        evaluations.
+        evaluations, ``extra["accepted_steps"]`` the solver's accepted steps;
+        ``peak_abs_u`` (N m) is the largest ``|u|`` over the accepted steps
+        and the grid (:meth:`_Run.peak_at`).
 
     Raises
     ------
