@@ -137,7 +137,7 @@ def test_quick_json_end_to_end(capsys):
     for key, goal in FIGURES.items():
         f = doc["figures"][key]
         assert f["error"] is None, (key, f["error"])
-        assert f["rounds"] == 1 and f["order"] == "AB"
+        assert f["rounds"] == 1 and f["order"] == "AB" and f["warmup"] == (key != "paper_run1_mujoco")
         assert f["ratio"] > 0 and f["a"]["median_s_per_unit"] > 0 and f["b"]["median_s_per_unit"] > 0
         if goal is None:
             assert f["goal"] is None and f["met"] is None

@@ -56,6 +56,8 @@ _FULL = {
     "analytic_t_final": 5.0,
 }
 _QUICK = 0.05
+#: A 1-min load at or above this is not a quiet machine (said beside the threads figure).
+_QUIET_LOAD = 0.5
 
 
 def plans(quick: bool = False, only=None) -> list[Plan]:
@@ -104,6 +106,9 @@ def run(quick: bool = False, repeat: int | None = None, swap: bool = True, only=
     figures = []
     for plan in plans(quick, only):
         fig = run_plan(plan, repeat, swap=swap)
+        if fig.group == "threads" and fig.load and max(fig.load) >= _QUIET_LOAD:
+            fig.notes.append(f"the goal is for a quiet machine: the 1-min load was {max(fig.load):.2f} here "
+                             f"(another job on one of {info['cpus_usable']} CPUs takes its share from 2 threads)")
         figures.append(fig)
         say(figure_lines(fig))
     after = load_1min()

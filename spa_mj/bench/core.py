@@ -215,6 +215,7 @@ class Figure:
     load: tuple[float, float] | None = None
     notes: list[str] = field(default_factory=list)
     error: str | None = None
+    warmup: int = 1
 
     @property
     def ratio(self) -> float:
@@ -252,6 +253,7 @@ class Figure:
             "ratio_min": finite_or_none(lo),
             "ratio_max": finite_or_none(hi),
             "rounds": len(r.a) if r else 0,
+            "warmup": self.warmup,
             "order": "".join(r.order) if r else "",
             "goal": {"op": self.goal.op, "value": self.goal.value} if self.goal else None,
             "met": self.met,
@@ -270,6 +272,8 @@ class Plan:
     title: str
     build: Callable[[], Pair]
     goal: Goal | None = None
+    warmup: int = 1
+    """Untimed A B blocks before the rounds (0 where the sides time themselves past any setup)."""
 
 
 def _one_line(exc: BaseException) -> str:
@@ -277,21 +281,22 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"[:300]
 
 
-def run_plan(plan: Plan, repeat: int, *, swap: bool = True, warmup: int = 1,
+def run_plan(plan: Plan, repeat: int, *, swap: bool = True,
              clock: Callable[[], float] = time.perf_counter) -> Figure:
-    """Build and measure one figure; the 1-min load is read before and after.
+    """Build and measure one figure (``plan.warmup`` warm-up blocks); the 1-min load is read
+    before and after.
 
     An exception while building or measuring does not propagate: the figure
     is returned unmeasured with ``error`` set to one line (KeyboardInterrupt
     does propagate).
     """
-    fig = Figure(plan.key, plan.group, plan.title, plan.goal)
+    fig = Figure(plan.key, plan.group, plan.title, plan.goal, warmup=plan.warmup)
     before = load_1min()
     try:
         pair = plan.build()
         fig.a, fig.b = pair.a, pair.b
         try:
-            fig.result = measure_pair(pair.a, pair.b, repeat, swap=swap, warmup=warmup, clock=clock)
+            fig.result = measure_pair(pair.a, pair.b, repeat, swap=swap, warmup=plan.warmup, clock=clock)
             for check in pair.checks:
                 fig.notes.extend(check())
         finally:

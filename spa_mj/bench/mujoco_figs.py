@@ -191,7 +191,9 @@ def paper_run_plan(t_final: float) -> Plan:
 
         return Pair(Side("simulate, native", run, steps, "step"), Side("bare mj_step", bare, steps, "step"), [checks])
 
-    return Plan("paper_run1_mujoco", "run", f"paper run 1 on MuJoCo, {t_final:g} s: run / bare", build, RUN_GOAL)
+    # no warm-up: a 20 s run is long, and wall_time_s leaves out the setup (JIT included)
+    return Plan("paper_run1_mujoco", "run", f"paper run 1 on MuJoCo, {t_final:g} s: run / bare", build, RUN_GOAL,
+                warmup=0)
 
 
 def _run_batch():

@@ -27,7 +27,8 @@ def header_lines(mode: str, repeat: int, swap: bool, machine: dict, load_before:
     versions = ", ".join(f"{k} {machine[k]}" for k in ("python", "spa_mj", "numpy", "scipy", "mujoco", "numba")
                          if machine.get(k))
     return [
-        f"spa-mj bench ({mode}): {repeat} round{'s' * (repeat != 1)} per figure, {order}, after one warm-up A B;",
+        f"spa-mj bench ({mode}): {repeat} round{'s' * (repeat != 1)} per figure, {order}, after one warm-up A B",
+        "  (none for the paper run, whose sides time themselves past any setup);",
         "  A/B = median of the per-round ratios (range: smallest..largest round)",
         f"machine: {machine['cpu_count']} CPUs ({machine['cpus_usable']} usable), {machine['processor']}, "
         f"{machine['platform']}",
@@ -95,7 +96,6 @@ def document(mode: str, repeat: int, swap: bool, machine: dict, load: tuple[floa
         "mode": mode,
         "repeat": repeat,
         "swap": swap,
-        "warmup": 1,
         "machine": machine,
         "load_1min": {"before": finite_or_none(load[0]), "after": finite_or_none(load[1])},
         "elapsed_s": finite_or_none(elapsed),
