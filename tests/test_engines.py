@@ -208,3 +208,21 @@ def test_finished_runs_keep_the_contract(engine):
     r = engines.simulate(a)
     assert not r.diverged and r.t.size == record_grid(0.2, a.sim.record_dt).size
     _contract(r, a.sim)
+
+
+def test_finish_folds_the_grid_torque_into_the_peak():
+    """``peak_abs_u`` below the kept grid's max |u| is raised to it; None (not measured) stays None."""
+    from spa_mj.engines.outcome import finish
+
+    a = assemble(sc_of("controller.kind=lqr", "sim.t_final=0.01", "sim.t_steady=0"))
+    tape = Tape(record_grid(0.01, a.sim.record_dt), a.controller.n_z, a.sim.divergence_bound)
+    z0 = a.controller.initial_state()
+    for t in tape.t:
+        assert tape.keep(a.x0 * (1 - 10 * t), z0)
+    grid = finish(a, "analytic", tape, 0.0)
+    top = float(np.max(np.abs(grid.u)))
+    assert grid.peak_abs_u is None and top > 0
+    assert finish(a, "analytic", tape, 0.0, peak_abs_u=0.0).peak_abs_u == top
+    assert finish(a, "analytic", tape, 0.0, peak_abs_u=2 * top).peak_abs_u == 2 * top
+    r = finish(a, "analytic", tape, 1.5, setup_time_s=0.25)
+    assert (r.wall_time_s, r.setup_time_s) == (1.5, 0.25)

@@ -146,6 +146,8 @@ def test_cli_is_quiet_when_converged_and_without_the_check(tmp_path, capsys):
     assert rc == 0 and err == []
     assert doc["step_check"]["converged"] is True
     assert set(doc["step_check"]["rel_change"]) == {"rms_error_ss", "max_error_ss", "final_adaptive"}
+    assert doc["peak_abs_u"] > 100 > 10 > doc["max_abs_u"]  # run 1's spike, hidden by the grid
+    assert 0 < doc["setup_time_s"] < doc["wall_time_s"]
     rc, err, doc = _cli(tmp_path, capsys, *RUN1)
     assert rc == 0 and err == [] and "step_check" not in doc
 
