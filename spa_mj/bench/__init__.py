@@ -74,7 +74,8 @@ def plans(quick: bool = False, only=None) -> list[Plan]:
         nstep = int(round(t / _default_timestep()))
         out.append(threads_plan(nstep, t))
     if "eval" in want:
-        out += eval_plans(int(_FULL["eval_compiled"] * f), int(_FULL["eval_python"] * f))
+        out += eval_plans(int(_FULL["eval_compiled"] * f), int(_FULL["eval_python"] * f),
+                          2.0 if quick else _FULL["run_t_final"])
     if "analytic" in want:
         out.append(analytic_plan(0.5 if quick else _FULL["analytic_t_final"]))
     return out

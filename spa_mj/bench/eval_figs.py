@@ -5,7 +5,8 @@
   spread evenly over the paper's range [-0.2, 0.2]), both compiled (the
   numba kernels of :mod:`spa_mj.native.kernels`, called ``n`` times from a
   compiled loop, so no Python call is counted) and in Python
-  (``controller.evaluate``). SPA needs only ``hᵀh`` (one exponential per
+  (``controller.evaluate``), at points a closed loop visits
+  (:func:`operating_points`). SPA needs only ``hᵀh`` (one exponential per
   node and a sum), the network ``Ŵᵀh`` and ``Ŵ' = -γ h s - η Ŵ`` (one
   exponential per node, a dot product and an update of ``m`` weights).
 * The analytic engine: wall time (``record.wall_time_s``, the solver loop)
@@ -22,7 +23,7 @@ from ..assemble import assemble
 from ..scenario import load_scenario
 from .core import Pair, Plan, Side
 
-__all__ = ["CENTRES", "eval_plans", "analytic_plan", "states"]
+__all__ = ["CENTRES", "eval_plans", "analytic_plan", "operating_points"]
 
 #: Numbers of RBF centres of the evaluation-cost figures.
 CENTRES = (9, 81, 729)
@@ -30,10 +31,37 @@ CENTRES = (9, 81, 729)
 _ENGAGED = "controller.rbf.input_scale=auto"
 
 
-def states(n: int = 64, seed: int = 0) -> np.ndarray:
-    """``n`` plant states ``[θ2, θ2', θ1, θ1']`` (rad, rad/s) spread over the paper's working range."""
-    rng = np.random.default_rng(seed)
-    return rng.normal(size=(n, 4)) * np.array([0.5, 1.0, 2.0, 4.0])
+_POINTS: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def operating_points(t_final: float, n: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points ``(t, x)`` of a closed loop: where the controllers are evaluated.
+
+    The paper's run 1 with the engaged preset (SPA, the defaults otherwise)
+    on the analytic engine for ``t_final`` s, sampled evenly in time (the
+    transient and the steady state in proportion). The cost of an
+    exponential depends on its argument (the C library takes a slower path
+    near underflow), so the states must be those a run visits, not arbitrary
+    ones. Computed once per process for each ``t_final``.
+
+    Returns
+    -------
+    t : ndarray, shape (n,)
+        Times, s.
+    x : ndarray, shape (n, 4)
+        States ``[θ2, θ2', θ1, θ1']`` (rad, rad/s).
+    """
+    key = float(t_final)
+    if key not in _POINTS:
+        from ..engines.analytic import simulate
+
+        sc = load_scenario(None, [_ENGAGED, f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}"])
+        rec = simulate(assemble(sc))
+        if rec.diverged:
+            raise RuntimeError(f"the run giving the operating points diverged: {rec.reason}")
+        idx = np.linspace(0, rec.t.size - 1, n).round().astype(int)
+        _POINTS[key] = (np.ascontiguousarray(rec.t[idx]), np.ascontiguousarray(rec.x[idx]))
+    return _POINTS[key]
 
 
 def _controller(kind: str, m: int):
@@ -51,25 +79,25 @@ _LOOP = None
 
 
 def _compiled_loop():
-    """A numba loop calling a kernel ``n`` times over the states (compiled once per kernel)."""
+    """A numba loop calling a kernel ``n`` times over the points (compiled once per kernel)."""
     global _LOOP
     if _LOOP is None:
         from numba import njit
 
         @njit(nogil=True, cache=False, error_model="numpy")
-        def loop(kernel, p, xs, z, zdot, n):
+        def loop(kernel, p, ts, xs, z, zdot, n):
             acc = 0.0
             k = xs.shape[0]
             for i in range(n):
                 j = i % k
-                acc += kernel(p, 1e-3 * i, xs[j, 0], xs[j, 1], xs[j, 2], xs[j, 3], z, zdot)
+                acc += kernel(p, ts[j], xs[j, 0], xs[j, 1], xs[j, 2], xs[j, 3], z, zdot)
             return acc
 
         _LOOP = loop
     return _LOOP
 
 
-def _compiled_side(kind: str, m: int, n: int, xs) -> Side:
+def _compiled_side(kind: str, m: int, n: int, points) -> Side:
     from .. import native
     from ..native import layout as L
 
@@ -83,44 +111,48 @@ def _compiled_side(kind: str, m: int, n: int, xs) -> Side:
     block = p[c0 : c0 + int(p[L.H_NCTRL])].copy()
     z = np.asarray(c.initial_state(), dtype=float) + 0.1
     zdot = np.zeros_like(z)
+    ts, xs = points
     loop = _compiled_loop()
-    loop(spec.kernel, block, xs, z, zdot, 1)  # compile for this kernel
+    loop(spec.kernel, block, ts, xs, z, zdot, 1)  # compile for this kernel
     sink = []
 
     def fn() -> None:
-        sink.append(loop(spec.kernel, block, xs, z, zdot, n))
+        sink.append(loop(spec.kernel, block, ts, xs, z, zdot, n))
 
     return Side(f"{kind}, compiled", fn, n, "eval")
 
 
-def _python_side(kind: str, m: int, n: int, xs) -> Side:
+def _python_side(kind: str, m: int, n: int, points) -> Side:
     c = _controller(kind, m).controller
     z = np.asarray(c.initial_state(), dtype=float) + 0.1
     evaluate = c.evaluate
-    rows = [xs[i] for i in range(xs.shape[0])]
+    ts, xs = points
+    rows = [(float(ts[i]), xs[i]) for i in range(xs.shape[0])]
     k = len(rows)
 
     def fn() -> None:
         for i in range(n):
-            evaluate(1e-3 * i, rows[i % k], z)
+            t, x = rows[i % k]
+            evaluate(t, x, z)
 
     return Side(f"{kind}, Python", fn, n, "eval")
 
 
-def eval_plans(n_compiled: int, n_python: int) -> list[Plan]:
+def eval_plans(n_compiled: int, n_python: int, t_points: float) -> list[Plan]:
     """full_rbf / SPA cost per evaluation at 9, 81, 729 centres, compiled and Python.
 
     ``n_compiled`` and ``n_python`` are the evaluations per block at 9
-    centres; larger networks get proportionally fewer (at least 50).
+    centres; larger networks get proportionally fewer (at least 50). The
+    points evaluated are :func:`operating_points` of a ``t_points`` s run.
     """
-    xs = states()
     plans = []
     for how, side, n0 in (("compiled", _compiled_side, n_compiled), ("Python", _python_side, n_python)):
         for m in CENTRES:
             n = max(50, int(n0 * 9 / m))
 
             def build(side=side, m=m, n=n) -> Pair:
-                return Pair(side("full_rbf", m, n, xs), side("spa", m, n, xs))
+                points = operating_points(t_points)
+                return Pair(side("full_rbf", m, n, points), side("spa", m, n, points))
 
             plans.append(Plan(f"eval_{how.lower()}_{m}", "eval",
                               f"evaluation, {how}, {m} centres: full_rbf / spa", build))
