@@ -127,16 +127,17 @@ FIGURES = {
 @pytest.mark.slow
 def test_quick_json_end_to_end(capsys):
     """``spa-mj bench --quick --json`` (one round): one JSON object, every figure measured."""
-    assert cli.main(["bench", "--quick", "--json", "--repeat", "1"]) == 0
+    status = cli.main(["bench", "--quick", "--json", "--repeat", "1"])
     out, err = capsys.readouterr()
-    doc = json.loads(out)
     assert err == ""
+    doc = json.loads(out)
+    errors = {k: f["error"] for k, f in doc["figures"].items() if f["error"]}
+    assert status == 0 and not errors, errors
     assert set(doc["figures"]) == set(FIGURES)
     assert doc["mode"] == "quick" and doc["repeat"] == 1 and doc["machine"]["cpu_count"] >= 1
     assert set(doc["load_1min"]) == {"before", "after"}
     for key, goal in FIGURES.items():
         f = doc["figures"][key]
-        assert f["error"] is None, (key, f["error"])
         assert f["rounds"] == 1 and f["order"] == "AB" and f["warmup"] == (key != "paper_run1_mujoco")
         assert f["ratio"] > 0 and f["a"]["median_s_per_unit"] > 0 and f["b"]["median_s_per_unit"] > 0
         if goal is None:
