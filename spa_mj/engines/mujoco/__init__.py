@@ -13,14 +13,25 @@ Rooms:
   compiled kernels, the default ``sim.callbacks = "native"``) and the choice
   between the two, with the fallback reason;
 * :mod:`.loops` — the continuous and sampled run loops;
-* :mod:`.engine` — :func:`simulate` (= :func:`build_point` + :func:`run_point`).
+* :mod:`.engine` — :func:`simulate` (= :func:`build_point` + :func:`run_point`);
+* :mod:`.batch` — :func:`run_batch`: many runs on threads in one process,
+  each bit-identical to the run alone (native callbacks share one set of hooks).
 
 docs/engines.md describes the engine.
 """
 
 from __future__ import annotations
 
-from .callbacks import HOOKS, CallbacksBusyError, callbacks, captured_log, installed_hooks, running
+from .batch import iter_batch, run_batch
+from .callbacks import (
+    HOOKS,
+    CallbacksBusyError,
+    callbacks,
+    captured_log,
+    hold_callbacks,
+    installed_hooks,
+    running,
+)
 from .engine import Point, build_point, run_point, simulate
 from .model import (
     INTEGRATORS,
@@ -61,4 +72,7 @@ __all__ = [
     "Point",
     "build_point",
     "run_point",
+    "run_batch",
+    "iter_batch",
+    "hold_callbacks",
 ]

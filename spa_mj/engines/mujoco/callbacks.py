@@ -10,6 +10,12 @@ list instead of the file ``MUJOCO_LOG.TXT`` in the current directory and the
 console. :func:`installed_hooks` tells another user of MuJoCo (e.g. a
 finite-difference linearization, which must see the passive model) whether
 any hook is set.
+
+One run at a time owns the hooks (a lock, never waited on: a second run is
+refused). A batch of runs that share one set of native hooks
+(:mod:`.batch`) takes the lock once for all of them with
+:func:`hold_callbacks` and installs each group's hooks through
+``callbacks(build, log, hold=...)``; an unrelated run is refused meanwhile.
 """
 
 from __future__ import annotations
@@ -21,7 +27,8 @@ import mujoco
 
 from .. import EngineError
 
-__all__ = ["HOOKS", "CallbacksBusyError", "installed_hooks", "callbacks", "running", "captured_log", "log_text"]
+__all__ = ["HOOKS", "CallbacksBusyError", "CallbacksHold", "installed_hooks", "callbacks", "hold_callbacks", "running",
+           "captured_log", "log_text"]
 
 _KNOWN = ("control", "passive", "act_dyn", "act_gain", "act_bias", "sensor", "time", "contactfilter")
 _EXPOSED = sorted(n[len("set_mjcb_"):] for n in dir(mujoco)
@@ -57,12 +64,52 @@ def installed_hooks() -> list[str]:
 
 
 def running() -> bool:
-    """True while a run holds the callbacks (:func:`callbacks` is active in some thread)."""
+    """True while a run holds the callbacks (:func:`callbacks` or :func:`hold_callbacks`, any thread)."""
     return _BUSY.locked()
 
 
+def _busy() -> CallbacksBusyError:
+    return CallbacksBusyError(
+        "a MuJoCo simulation is already running in this process: MuJoCo's callbacks are "
+        "process-global, so runs cannot overlap (run parallel studies in separate processes, "
+        "or as one batch: spa-mj sweep --executor threads)"
+    )
+
+
+class CallbacksHold:
+    """The lock on MuJoCo's hooks, held across several installs (:func:`hold_callbacks`)."""
+
+    def __init__(self):
+        self.active = True
+        self.installed = False
+
+
 @contextmanager
-def callbacks(build, log: list | None = None):
+def hold_callbacks():
+    """Own MuJoCo's callbacks for a batch of runs: yields a :class:`CallbacksHold`.
+
+    Pass it as ``hold`` to :func:`callbacks` for each set of hooks the batch
+    installs (one at a time; each is restored on leaving its context).
+    Another run (without this hold) is refused with
+    :class:`CallbacksBusyError` until this context exits.
+
+    Raises
+    ------
+    CallbacksBusyError
+        A run holds the callbacks already.
+    """
+    if not _BUSY.acquire(blocking=False):
+        raise _busy()
+    token = CallbacksHold()
+    try:
+        yield token
+    finally:
+        token.active = False
+        _BUSY.release()
+
+
+@contextmanager
+def callbacks(build, log: list | None = None, hold: CallbacksHold | None = None):
     """Own MuJoCo's global hooks for the duration of a run; always restore them.
 
     Parameters
@@ -78,7 +125,12 @@ def callbacks(build, log: list | None = None):
     log : list, optional
         When given, MuJoCo's warnings from ``build`` on are appended to it
         (:func:`captured_log`, under the same ownership: nothing goes to
-        ``MUJOCO_LOG.TXT`` or the console).
+        ``MUJOCO_LOG.TXT`` or the console). Any object with ``append(str)``
+        will do (a batch routes each message to the run of the thread that
+        raised it).
+    hold : CallbacksHold, optional
+        The batch's lock (:func:`hold_callbacks`), already held: this
+        context then takes no lock of its own.
 
     Every hook in :data:`HOOKS` is saved on entry and restored on every exit:
     normal, an exception raised in ``build`` or inside a callback (it
@@ -88,35 +140,50 @@ def callbacks(build, log: list | None = None):
     ------
     CallbacksBusyError
         A run holds the callbacks already (this process, any thread), before
-        anything is touched.
+        anything is touched; with ``hold``: the hold has ended, or another
+        install under it is still active.
     TypeError
         ``hooks`` names a hook not in :data:`HOOKS`.
     """
-    if not _BUSY.acquire(blocking=False):
-        raise CallbacksBusyError(
-            "a MuJoCo simulation is already running in this process: MuJoCo's callbacks are "
-            "process-global, so runs cannot overlap (run parallel studies in separate processes)"
-        )
-    try:
-        with ExitStack() as stack:
-            if log is not None:
-                stack.enter_context(_capture(log))
-            previous = {name: _get(name) for name in HOOKS}
-            try:
-                for name in HOOKS:
-                    _set(name, None)
-                value, hooks = build()
-                unknown = set(hooks) - set(HOOKS)
-                if unknown:
-                    raise TypeError(f"unknown MuJoCo callbacks {sorted(unknown)}")
-                for name in HOOKS:
-                    _set(name, hooks.get(name))
+    if hold is not None:
+        if not hold.active or hold.installed:
+            raise _busy()
+        hold.installed = True
+        try:
+            with _installed(build, log) as value:
                 yield value
-            finally:
-                for name in HOOKS:
-                    _set(name, previous[name])
+        finally:
+            hold.installed = False
+        return
+    if not _BUSY.acquire(blocking=False):
+        raise _busy()
+    try:
+        with _installed(build, log) as value:
+            yield value
     finally:
         _BUSY.release()
+
+
+@contextmanager
+def _installed(build, log):
+    """Save and clear every hook, ``build``, install its hooks, yield, restore (the lock is the caller's)."""
+    with ExitStack() as stack:
+        if log is not None:
+            stack.enter_context(_capture(log))
+        previous = {name: _get(name) for name in HOOKS}
+        try:
+            for name in HOOKS:
+                _set(name, None)
+            value, hooks = build()
+            unknown = set(hooks) - set(HOOKS)
+            if unknown:
+                raise TypeError(f"unknown MuJoCo callbacks {sorted(unknown)}")
+            for name in HOOKS:
+                _set(name, hooks.get(name))
+            yield value
+        finally:
+            for name in HOOKS:
+                _set(name, previous[name])
 
 
 @contextmanager

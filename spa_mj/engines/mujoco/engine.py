@@ -28,7 +28,7 @@ from .pycallbacks import PythonCallbacks
 __all__ = ["simulate", "Point", "build_point", "run_point"]
 
 
-def simulate(assembly, callback_set=None) -> Record:
+def simulate(assembly, callback_set=None, *, hold=None) -> Record:
     """Run ``assembly`` on models/cmd.xml; return a :class:`~spa_mj.record.Record`.
 
     Parameters
@@ -45,6 +45,9 @@ def simulate(assembly, callback_set=None) -> Record:
         :mod:`spa_mj.engines.mujoco.pycallbacks`), overriding ``sim.callbacks``.
         If it has an attribute ``prepare_spec(spec, assembly, sampled)``, that
         is called on the MjSpec before compiling.
+    hold : CallbacksHold, optional
+        A batch's lock on the hooks (:func:`~.callbacks.hold_callbacks`): the
+        run installs its hooks under it instead of taking the lock itself.
 
     Returns
     -------
@@ -87,7 +90,7 @@ def simulate(assembly, callback_set=None) -> Record:
         return point, point.cbs.hooks()
 
     log: list[str] = []
-    with callbacks(build, log) as point:
+    with callbacks(build, log, hold=hold) as point:
         return run_point(point, log)
 
 

@@ -1,0 +1,154 @@
+"""Batched MuJoCo runs on threads (spa_mj.engines.mujoco.batch) and ``sweep --executor threads``.
+
+Each point of a batch is the same computation as the point run alone
+(bit-identical t, x, u, z, the stage peak, what ran and MuJoCo's log), for
+points with different plants, gains, integrators and modes stepping at once
+on two threads; points that cannot share the native hooks (Python callbacks,
+analytic) run alone inside the batch; the batch holds MuJoCo's callbacks
+against any unrelated run and restores them however it ends. Runs are
+0.1-0.2 s of simulated time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import threading
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from spa_mj import cli
+from spa_mj.assemble import assemble
+from spa_mj.engines import EngineError, simulate
+from spa_mj.engines.mujoco import CallbacksBusyError, installed_hooks, running
+from spa_mj.engines.mujoco.batch import group_key, iter_batch, run_batch
+from spa_mj.plant import Plant
+from spa_mj.scenario import load_scenario
+
+RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")
+
+
+def sc(*overrides, t_final=0.2, engine="mujoco"):
+    return load_scenario(RUN1, [f'sim.engine="{engine}"', f"sim.t_final={t_final}", f"sim.t_steady={t_final / 2}",
+                                *overrides])
+
+
+#: Different plants, gains, integrators, modes and disturbances; SPA points share one pair of hooks.
+POINTS = [
+    ("plant.k=9.0", "controller.gamma=20.0"),
+    ("plant.k=11.5", "plant.Jl=0.3", "controller.eta=5.0"),
+    ("plant.backlash=0.002", 'sim.integrator="RK4"', "controller.gamma=5.0"),
+    ("plant.c12=0.08", 'sim.integrator="implicitfast"', "sim.x0=[0.2, 0.0, 0.1, 0.0]"),
+    ('controller={kind="pid"}', "plant.drive_friction=0.01", 'disturbance={kind="step", amplitude=0.5, t_start=0.05}'),
+    ('controller={kind="lqr"}', 'sim.control_mode="sampled"', "sim.control_period=1e-4"),
+]
+
+
+def _same(a, b):
+    for f in ("t", "x", "u", "z"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    assert a.peak_abs_u == b.peak_abs_u and a.diverged == b.diverged and a.reason == b.reason
+    assert a.steps == b.steps
+    for k in ("callbacks", "callbacks_fallback", "mujoco_log", "mujoco_warnings", "model_xml"):
+        assert a.extra.get(k) == b.extra.get(k), k
+
+
+def test_batched_points_bit_identical_to_runs_alone():
+    scs = [sc(*p) for p in POINTS] + [sc('sim.callbacks="python"', "plant.k=10.0"), sc(engine="analytic")]
+    alone = [simulate(assemble(s)) for s in scs]
+    keys = [group_key(assemble(s)) for s in scs]
+    assert keys[0] == keys[1] == keys[2] == keys[3] and len(set(keys[:6])) == 3  # spa, pid + step, lqr sampled
+    assert keys[6] is None and keys[7] is None  # run alone within the batch
+    batch = run_batch([assemble(s) for s in scs], workers=2)
+    for a, b in zip(alone, batch, strict=True):
+        _same(a, b)
+    assert [r.extra.get("callbacks") for r in batch] == ["native"] * 6 + ["python", None]
+    assert not any(np.array_equal(batch[0].x, r.x) for r in batch[1:4])  # the points differ
+    assert installed_hooks() == [] and not running()
+
+
+def test_warnings_routed_to_their_own_point():
+    """A point on which MuJoCo warns (|qvel| > 1e10 at the first step) among healthy ones on
+    two threads: the warning, its divergence and its log belong to that point alone."""
+    good = [assemble(sc(*p, t_final=0.1)) for p in POINTS[:3]]
+    bad = assemble(sc("sim.divergence_bound=1e300", t_final=0.1))
+    bad = dataclasses.replace(bad, x0=np.array([0.0, 0.0, 0.0, 1e11]))
+    alone = simulate(bad)
+    assert alone.diverged and "mjWARN_BADQVEL" in alone.reason and "QVEL" in alone.extra["mujoco_log"]
+    out = run_batch([good[0], bad, good[1], good[2]], workers=2)
+    _same(out[1], alone)
+    for r in (out[0], out[2], out[3]):
+        assert not r.diverged and r.extra["mujoco_log"] == "" and r.extra["mujoco_warnings"] == {}
+
+
+def test_a_failing_point_does_not_stop_the_others():
+    ok = assemble(sc(t_final=0.05))
+    a = assemble(sc("plant.k=10.0", t_final=0.05))
+    broken = dataclasses.replace(a, plant=Plant(dataclasses.replace(a.plant.params, Jd=1e-16)))  # MuJoCo refuses it
+    seen = {i: (rec, exc) for i, rec, exc in iter_batch([ok, broken, ok], workers=2)}
+    assert sorted(seen) == [0, 1, 2]
+    assert isinstance(seen[1][1], EngineError) and "mjMINVAL" in str(seen[1][1])
+    _same(seen[0][0], seen[2][0])
+    with pytest.raises(EngineError, match="mjMINVAL"):
+        run_batch([ok, broken], workers=2)
+    assert installed_hooks() == [] and not running()
+
+
+def test_batch_holds_the_callbacks_and_restores_them_when_closed():
+    """While a batch is active an unrelated run is refused; closing the batch early stops its
+    threads and restores every hook (a foreign one installed before, too)."""
+    foreign = lambda m, d: None  # noqa: E731
+    mujoco.set_mjcb_control(foreign)
+    try:
+        gen = iter_batch([assemble(sc(*POINTS[0], t_final=1.0)) for _ in range(4)], workers=2)
+        i, rec, exc = next(gen)
+        assert exc is None and rec.extra["callbacks"] == "native" and running()
+        with pytest.raises(CallbacksBusyError, match="already running"):
+            simulate(assemble(sc(t_final=0.01)))
+        with pytest.raises(CallbacksBusyError):
+            run_batch([assemble(sc(t_final=0.01))], workers=1)
+        gen.close()
+        assert not running() and mujoco.get_mjcb_control() is foreign
+        assert mujoco.get_mjcb_act_dyn() is None and mujoco.get_mjcb_act_bias() is None
+        assert not [t for t in threading.enumerate() if t.name.startswith("spa-mj-batch")]
+    finally:
+        mujoco.set_mjcb_control(None)
+    assert installed_hooks() == []
+
+
+def test_workers_checked():
+    with pytest.raises(ValueError, match="workers"):
+        run_batch([], workers=0)
+    assert run_batch([], workers=2) == []
+
+
+SWEEP = """
+base = "{base}"
+[set]
+"sim.t_final" = 0.1
+"sim.t_steady" = 0.05
+[grid]
+"sim.engine" = ["mujoco", "analytic"]
+"plant.k" = [9.0, 11.0]
+"controller.gamma" = [10.0, 20.0]
+"""
+
+
+def test_sweep_threads_executor_matches_process_executor(tmp_path):
+    f = tmp_path / "study.toml"
+    f.write_text(SWEEP.format(base=RUN1), encoding="utf-8")
+    rows = {}
+    for ex in ("threads", "process"):
+        out = tmp_path / ex
+        assert cli.main(["sweep", str(f), "--executor", ex, "--workers", "2", "--out", str(out)]) == 0
+        rows[ex] = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert len(rows["threads"]) == len(rows["process"]) == 8
+    for a, b in zip(rows["threads"], rows["process"], strict=True):
+        assert a["status"] == b["status"] == "ok"
+        assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
+    for r in rows["threads"]:
+        doc = json.loads((tmp_path / "threads" / r["folder"] / "metrics.json").read_text(encoding="utf-8"))
+        assert doc.get("callbacks") == ("native" if doc["engine"] == "mujoco" else None)
