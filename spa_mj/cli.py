@@ -95,8 +95,11 @@ def _parser() -> argparse.ArgumentParser:
     swp = sub.add_parser("sweep", help="run a grid or random study over scenario keys (resumable)")
     swp.add_argument("sweep", help="sweep TOML file")
     swp.add_argument("--workers", type=_workers, default=1,
-                     help=f"parallel worker processes, 1..{MAX_WORKERS} (default 1)")
-    swp.add_argument("--executor", choices=("process", "serial"), default="process")
+                     help=f"parallel workers, 1..{MAX_WORKERS} (default 1): processes, or threads for the MuJoCo "
+                          "points with --executor threads")
+    swp.add_argument("--executor", choices=("process", "threads", "serial"), default="process",
+                     help="process: one worker process per point (default); threads: MuJoCo points on threads "
+                          "of this process (native callbacks), analytic points in processes; serial: one by one")
     swp.add_argument("--out", help="study folder (default: results/sweep-<file>)")
     swp.add_argument("--plots", action="store_true", help="write figures for every point")
 

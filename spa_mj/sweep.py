@@ -32,8 +32,21 @@ recorded as failed and the others go on; a diverged run is a result.
 ``summary.json`` and ``summary.csv`` list every point with its metrics and its
 folder.
 
-Runs go to separate processes (``--executor process``, the default): MuJoCo's
-callbacks are global to a process, so parallel runs must not share one.
+Executors (``--executor``, ``--workers N``):
+
+* ``process`` (the default): each point in a worker process of its own
+  (``N`` processes);
+* ``threads``: the MuJoCo points in this process on ``N`` threads
+  (:func:`spa_mj.engines.mujoco.batch.iter_batch`: the native callbacks keep
+  every run's state in its own ``MjData``, so one set of MuJoCo's
+  process-global hooks serves all threads, and ``mj_step`` releases the GIL),
+  each point bit-identical to the point run alone. Points that cannot share
+  the hooks (Python callbacks) run one after the other inside the batch.
+  Analytic points gain nothing from threads (SciPy's solver holds the GIL):
+  they go to ``N`` worker processes first, as under ``process``. Points with
+  ``sim.step_check`` run one at a time (each is two runs). Every point's
+  results are written by this process, as each run ends;
+* ``serial``: one point after the other, in this process.
 """
 
 from __future__ import annotations
@@ -240,8 +253,10 @@ def run_sweep(path: str | Path, out: str | Path, workers: int = 1, executor: str
         The study folder: absent, empty, or an earlier study (it is claimed
         for the whole run; see :class:`spa_mj.results.study_folder`).
     workers : int
-        Worker processes for ``executor = "process"``.
-    executor : {"process", "serial"}
+        Worker processes (``"process"``), or threads for the MuJoCo points
+        (``"threads"``; its analytic points use that many processes).
+    executor : {"process", "threads", "serial"}
+        See the module docstring.
     plots : bool
         Write every point's figures.
     progress : callable
@@ -290,7 +305,15 @@ def run_sweep(path: str | Path, out: str | Path, workers: int = 1, executor: str
 
 
 def _execute(todo: list, workers: int, executor: str):
-    """Yield the row of every job, in parallel processes or serially."""
+    """Yield the row of every job: in parallel processes, on threads (MuJoCo) or serially."""
+    if executor == "threads":
+        analytic = [job for job in todo if job[2].sim.engine != "mujoco" and not job[2].sim.step_check]
+        batched = [job for job in todo if job[2].sim.engine == "mujoco" and not job[2].sim.step_check]
+        checked = [job for job in todo if job[2].sim.step_check]
+        yield from _execute(analytic, workers, "process")
+        yield from _threaded(batched, workers)
+        yield from _execute(checked, workers, "serial")
+        return
     if executor == "process" and workers > 1 and len(todo) > 1:
         with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
             futures = {pool.submit(_run_one, job): job for job in todo}
@@ -304,6 +327,30 @@ def _execute(todo: list, workers: int, executor: str):
     else:
         for job in todo:
             yield _run_one(job)
+
+
+def _threaded(jobs: list, workers: int):
+    """MuJoCo jobs on ``workers`` threads of this process; each point written as its run ends."""
+    if not jobs:
+        return
+    from .assemble import assemble
+    from .engines.mujoco.batch import iter_batch
+    from .results import write_results
+
+    for i, rec, exc in iter_batch([assemble(job[2]) for job in jobs], workers):
+        index, point, scenario, folder, plots = jobs[i]
+        row = {"index": index, **point, "folder": f"runs/{folder.name}"}
+        if exc is None:
+            try:
+                with atomic_folder(folder, "run") as tmp:
+                    doc = write_results(rec, scenario, tmp, plots=plots)
+            except Exception as e:  # one bad point must not abort the study
+                exc = e
+        if exc is not None:
+            row.update(status="failed", error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500])
+        else:
+            row.update(status="diverged" if doc["diverged"] else "ok", **{k: doc[k] for k in METRIC_COLUMNS})
+        yield row
 
 
 def _cell(v):
