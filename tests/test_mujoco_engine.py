@@ -2,8 +2,10 @@
 
 Parity bounds: Euler 3e-4 rad, RK4 1e-5 rad on the load angle, steady-state metrics 2%;
 convergence orders are measured against a tight analytic reference.
-The 20 s runs cost ~10-60 µs per step with Python callbacks: they are marked
-slow and each analytic reference is computed once per module.
+The runs use the default native callbacks (the same trajectories as the Python
+ones, bit for bit: tests/test_mujoco_native.py); one short parity run keeps the
+Python callback path honest against the analytic engine. The 20 s runs are
+marked slow and each analytic reference is computed once per module.
 """
 
 from __future__ import annotations
@@ -151,6 +153,18 @@ def test_parity_full_rbf_20s_where_it_tracks():
         print(f"full_rbf d=0 {integrator} 20 s: max|dx1| = {err.max():.3g} at t = {rm.t[err.argmax()]:.3g}")
         assert err.max() < bound
         _metric_close(rm, ra, sc)
+
+
+def test_parity_python_callbacks_1s():
+    """The readable Python callback path (sim.callbacks = "python") against the analytic
+    engine: SPA, run 1, first second (the transient), Euler at 1e-5."""
+    sc = sc_of(t_final=1.0)
+    ra = A.simulate(assemble(sc))
+    rp = mj(sc, "Euler", 1e-5, ("callbacks", "python"))
+    assert rp.extra["callbacks"] == "python" and not rp.diverged
+    err = np.abs(rp.x[:, 0] - ra.x[:, 0])
+    print(f"spa Euler 1e-5 1 s, Python callbacks: max|dx1| = {err.max():.3g}")
+    assert err.max() < 3e-4
 
 
 # --------------------------------------------------------- convergence orders
