@@ -15,8 +15,9 @@ Figures (:func:`plans`; groups for ``--only`` in brackets):
 * [run] the paper's run 1 (the defaults) on MuJoCo with
   ``sim.callbacks = "native"``, the engine's record loop included
   (``record.wall_time_s``) / bare stepping of as many steps (goal <= 1.5);
-* [threads] throughput on 2 threads / on 1 thread (goal >= 1.8 on a quiet
-  machine);
+* [threads] throughput of the engine's batch runner on 2 threads / on 1
+  thread (goal >= 1.8 on a quiet machine), and of bare ``mj_step`` calls
+  on threads (no goal: the scaling the runner can at best reach);
 * [eval] full_rbf / SPA cost per controller evaluation at 9, 81, 729
   centres, compiled and in Python (no goal: how the cost scales);
 * [analytic] full_rbf / SPA wall time on the analytic engine (no goal).
@@ -33,7 +34,7 @@ import time
 
 from .core import Figure, Goal, Pair, PairResult, Plan, Side, load_1min, machine, measure_pair, run_plan
 from .eval_figs import analytic_plan, eval_plans
-from .mujoco_figs import paper_run_plan, step_plans, threads_plan
+from .mujoco_figs import paper_run_plan, step_plans, threads_plans
 from .report import document, figure_lines, footer_lines, header_lines
 
 __all__ = ["GROUPS", "REPEAT_RANGE", "Side", "Pair", "Plan", "PairResult", "Goal", "Figure", "measure_pair",
@@ -50,7 +51,8 @@ DEFAULT_REPEAT = {False: 7, True: 3}
 _FULL = {
     "step_nstep": {"Euler": 20_000, "RK4": 5_000},
     "run_t_final": 20.0,   # s: the paper's run
-    "threads_sim_s": 0.5,  # s of simulated time per MjData (or per run_batch point)
+    "threads_sim_s": 0.5,  # s of simulated time per MjData (bare threads)
+    "threads_run_s": 2.0,  # s: each of the 4 runs of the batch
     "eval_compiled": 400_000,
     "eval_python": 20_000,
     "analytic_t_final": 5.0,
@@ -70,9 +72,8 @@ def plans(quick: bool = False, only=None) -> list[Plan]:
     if "run" in want:
         out.append(paper_run_plan(1.0 if quick else _FULL["run_t_final"]))
     if "threads" in want:
-        t = _FULL["threads_sim_s"] * f
-        nstep = int(round(t / _default_timestep()))
-        out.append(threads_plan(nstep, t))
+        nstep = int(round(_FULL["threads_sim_s"] * f / _default_timestep()))
+        out += threads_plans(nstep, _FULL["threads_run_s"] * f)
     if "eval" in want:
         out += eval_plans(int(_FULL["eval_compiled"] * f), int(_FULL["eval_python"] * f),
                           2.0 if quick else _FULL["run_t_final"])
@@ -107,9 +108,10 @@ def run(quick: bool = False, repeat: int | None = None, swap: bool = True, only=
     figures = []
     for plan in plans(quick, only):
         fig = run_plan(plan, repeat, swap=swap)
-        if fig.group == "threads" and fig.load and max(fig.load) >= _QUIET_LOAD:
+        if fig.group == "threads" and fig.goal is not None and fig.load and max(fig.load) >= _QUIET_LOAD:
             fig.notes.append(f"the goal is for a quiet machine: the 1-min load was {max(fig.load):.2f} here "
-                             f"(another job on one of {info['cpus_usable']} CPUs takes its share from 2 threads)")
+                             f"(with other jobs running, 2 threads do not have {info['cpus_usable']} CPUs to "
+                             "themselves)")
         figures.append(fig)
         say(figure_lines(fig))
     after = load_1min()

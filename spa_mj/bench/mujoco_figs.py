@@ -24,13 +24,13 @@ from ..assemble import assemble
 from ..scenario import load_scenario
 from .core import Goal, Pair, Plan, Side
 
-__all__ = ["step_plans", "paper_run_plan", "threads_plan", "STEP_GOALS", "RUN_GOAL", "THREADS_GOAL"]
+__all__ = ["step_plans", "paper_run_plan", "threads_plans", "STEP_GOALS", "RUN_GOAL", "THREADS_GOAL"]
 
 #: Native closed-loop step / bare step, per controller kind.
 STEP_GOALS = {"spa": Goal("<=", 1.3), "full_rbf": Goal("<=", 1.5)}
 #: Paper run 1 (record loop included) / bare stepping of as many steps.
 RUN_GOAL = Goal("<=", 1.5)
-#: Throughput on 2 threads / on 1 thread (a quiet machine).
+#: Throughput of the batch runner on 2 threads / on 1 thread (a quiet machine).
 THREADS_GOAL = Goal(">=", 1.8)
 
 _ENGAGED = "controller.rbf.input_scale=auto"
@@ -196,34 +196,32 @@ def paper_run_plan(t_final: float) -> Plan:
                 warmup=0)
 
 
-def _run_batch():
-    """``spa_mj.engines.mujoco.batch.run_batch`` when the engine has it, else None."""
-    try:
-        from ..engines.mujoco.batch import run_batch
-    except ImportError:
-        return None
-    return run_batch
-
-
-def threads_plan(nstep: int, t_final: float) -> Plan:
+def threads_plans(nstep: int, t_final: float) -> list[Plan]:
     """Throughput on 2 threads against 1 on the same work (SPA, the default integrator).
 
-    With the engine's batch runner (``spa_mj.engines.mujoco.batch.run_batch``)
-    the work is 4 whole runs of ``t_final`` s (γ = 5, 10, 20, 40) with
-    ``workers = 1`` and ``workers = 2``. Without it, two MjData of one model,
-    each with the native callbacks installed (parameters in its own
-    ``userdata``), step ``nstep`` steps each, one after the other on one
-    thread or at once on two (``mj_step`` releases the GIL). The figure is
-    time on 1 thread / time on 2 threads = throughput on 2 / on 1.
+    * ``threads_2_over_1`` (goal >= 1.8 on a quiet machine): the engine's
+      batch runner, :func:`spa_mj.engines.mujoco.batch.run_batch`, on 4 whole
+      runs of ``t_final`` s (γ = 5, 10, 20, 40) with ``workers = 1`` and
+      ``workers = 2``: compilation, the record loop and its checks included.
+    * ``threads_plain_2_over_1`` (no goal): the scaling of ``mj_step`` itself.
+      Two MjData of one model, each with the native callbacks installed
+      (parameters in its own ``userdata``), step ``nstep`` steps each in one
+      call, one after the other on one thread or at once on two
+      (``mj_step`` releases the GIL).
+
+    Each figure is time on 1 thread / time on 2 threads = throughput on 2 / on 1.
     """
-    title = "batch throughput: 2 threads / 1 thread"
-    run_batch = _run_batch()
-    if run_batch is not None:
-        return Plan("threads_2_over_1", "threads", title, lambda: _batch_pair(run_batch, t_final), THREADS_GOAL)
-    return Plan("threads_2_over_1", "threads", title, lambda: _threads_pair(nstep), THREADS_GOAL)
+    return [
+        Plan("threads_2_over_1", "threads", "batch throughput (run_batch): 2 threads / 1",
+             lambda: _batch_pair(t_final), THREADS_GOAL),
+        Plan("threads_plain_2_over_1", "threads", "bare threads, mj_step(nstep): 2 threads / 1",
+             lambda: _threads_pair(nstep), None),
+    ]
 
 
-def _batch_pair(run_batch, t_final: float) -> Pair:
+def _batch_pair(t_final: float) -> Pair:
+    from ..engines.mujoco.batch import run_batch
+
     over = (f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}", "sim.callbacks=native", _ENGAGED)
     points = [_assembly(*over, f"controller.gamma={g:g}") for g in (5.0, 10.0, 20.0, 40.0)]
     stopped: list[str] = []
@@ -235,8 +233,7 @@ def _batch_pair(run_batch, t_final: float) -> Pair:
                     stopped.append(f"a point diverged: {rec.reason}")
         return Side(f"run_batch, {workers} thread{'s' * (workers > 1)}", fn, len(points), "run")
 
-    # time on 1 thread / time on 2 threads
-    note = f"run_batch: {len(points)} runs of {t_final:g} s, SPA, {points[0].sim.integrator}"
+    note = f"{len(points)} runs of {t_final:g} s, SPA, {points[0].sim.integrator}, native callbacks"
     return Pair(side(1), side(2), [lambda: [note] + sorted(set(stopped))])
 
 
@@ -264,7 +261,7 @@ def _threads_pair(nstep: int) -> Pair:
             return time.perf_counter() - t0
 
     def checks() -> list[str]:
-        notes = [f"plain threads: 2 MjData x {nstep} steps, SPA native, {rig.a.sim.integrator}"]
+        notes = [f"2 MjData x {nstep} steps, SPA, {rig.a.sim.integrator}, native callbacks"]
         return notes + [p for d, r in datas for p in rig.problems(d, r)]
 
     work = 2 * nstep
