@@ -24,6 +24,7 @@ from spa_mj import cli
 from spa_mj.assemble import assemble
 from spa_mj.engines import EngineError, simulate
 from spa_mj.engines.mujoco import CallbacksBusyError, installed_hooks, running
+from spa_mj.engines.mujoco import simulate as E_simulate
 from spa_mj.engines.mujoco.batch import group_key, iter_batch, run_batch
 from spa_mj.plant import Plant
 from spa_mj.scenario import load_scenario
@@ -117,6 +118,28 @@ def test_batch_holds_the_callbacks_and_restores_them_when_closed():
     finally:
         mujoco.set_mjcb_control(None)
     assert installed_hooks() == []
+
+
+def test_hold_refuses_other_runs_and_nested_installs():
+    from spa_mj.engines.mujoco.callbacks import callbacks, hold_callbacks
+
+    with hold_callbacks() as hold:
+        with pytest.raises(CallbacksBusyError):
+            simulate(assemble(sc(t_final=0.01)))
+        with pytest.raises(CallbacksBusyError):
+            with hold_callbacks():
+                pass
+        with callbacks(lambda: (None, {}), hold=hold):
+            with pytest.raises(CallbacksBusyError):  # one install at a time under a hold
+                with callbacks(lambda: (None, {}), hold=hold):
+                    pass
+        rec = E_simulate(assemble(sc(t_final=0.01)), hold=hold)  # a run under the batch's hold
+        assert rec.extra["callbacks"] == "native" and not rec.diverged
+    assert not running()
+    with pytest.raises(CallbacksBusyError):  # a hold that has ended
+        with callbacks(lambda: (None, {}), hold=hold):
+            pass
+    assert not running() and installed_hooks() == []
 
 
 def test_workers_checked():

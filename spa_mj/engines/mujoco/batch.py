@@ -32,19 +32,22 @@ Python callback reads the one ``MjData`` it was built for, so such runs
 cannot overlap), and analytic points (no hooks; threads would gain nothing
 under the GIL).
 
-Why not ``mujoco.rollout`` or ``mujoco.Batch``. Both accept C callbacks and
-step on their own threads, but both return (or keep) every step's state:
-2e6 steps x 10 doubles per paper run, where the record loop keeps one point
-in 100 and checks each for divergence as it goes (stopping at the first
-failure, MuJoCo's warnings included). Driving them one record interval at a
-time (``nstep = 100``) re-enters them 20 000 times per run. ``Batch`` takes
-one ``MjModel`` for all its simulations, so points with different plants
-(inertias, stiffness, friction, backlash, integrator) would need one Batch
-each. ``rollout`` shares each thread's ``MjData`` among the points it steps,
-so points with different parameters in ``userdata`` cannot share a thread.
-Plain threads keep the record loop, its divergence rules and its
-bit-identity with a serial run, at the cost of the Python work between
-chunks (measured: see :func:`run_batch`).
+Why not ``mujoco.rollout`` or ``mujoco.Batch``. Both step on C++ threads of
+their own and accept C callbacks. ``rollout`` returns every step's state
+(2e6 steps per paper run, where the record loop keeps one step in 100), and
+each of its threads steps the elements given to it on one ``MjData``, so
+points with different parameters in ``userdata`` cannot share a thread.
+``Batch`` keeps one state row per simulation (``userdata`` included) and,
+through ``set_models``, one model per simulation of a common layout; but the
+record loop on it would be a second implementation: step the simulations
+still running one record interval at a time (``step(ids, nstep=100)``),
+read and check every grid point, stop a simulation at its first failure
+(MuJoCo's warnings included) and, in sampled mode, evaluate every controller
+in Python at each sample instant: the same Python work per point and
+interval as here, without the bit-identity to a serial run by construction.
+The measured throughput does not pay for that: 8 SPA points of 1 s (Euler,
+h = 1e-5) on 2 threads took 3.39 s here and 3.20 s with ``Batch`` driven
+one record interval at a time, on a machine loaded by other work.
 """
 
 from __future__ import annotations
