@@ -86,6 +86,7 @@ class RunState:
         self.m, self.d, self.cbs, self.tape = m, d, cbs, tape
         self.cancel = cancel
         self._warnings = d.warning.number  # a view of MuJoCo's warning counters
+        self._qpos, self._qvel = d.qpos, d.qvel  # views, stable for the life of d
         self._counts_nonfinite = hasattr(type(cbs), "nonfinite")
         self.assembly = assembly
         self.sampled = bool(sampled)
@@ -102,8 +103,8 @@ class RunState:
     def x(self) -> np.ndarray:
         """The paper's ``x`` from ``qpos``, ``qvel``."""
         ql, vl, qd, vd = self.idx
-        d = self.d
-        return np.array([d.qpos[ql], d.qvel[vl], d.qpos[qd], d.qvel[vd]])
+        qpos, qvel = self._qpos, self._qvel
+        return np.array([qpos[ql], qvel[vl], qpos[qd], qvel[vd]])
 
     def keep(self, z, u: float | None = None) -> bool:
         """Check and keep the current grid point (MuJoCo warnings and the callback set's

@@ -69,6 +69,8 @@ class NativeCallbacks:
         native = native_module()
         self.run = native.install(m, d, assembly.controller, assembly.disturbance, sampled=bool(sampled))
         self.setup_time_s = self.run.setup_time_s
+        layout = native.layout
+        self._bad = d.userdata[layout.S_NBAD : layout.S_NBAD + 2]  # S_NBAD, S_TBAD: read at every grid point
 
     @staticmethod
     def prepare_spec(spec, assembly, sampled: bool) -> None:
@@ -95,7 +97,8 @@ class NativeCallbacks:
     @property
     def nonfinite(self) -> tuple[int, float]:
         """``(count, first stage time in s)`` of evaluations with a non-finite ``u`` or ``z'``."""
-        return self.run.nonfinite
+        bad = self._bad
+        return int(bad[0]), float(bad[1])
 
 
 def choose(assembly, callback_set=None):
