@@ -45,9 +45,24 @@ read and check every grid point, stop a simulation at its first failure
 (MuJoCo's warnings included) and, in sampled mode, evaluate every controller
 in Python at each sample instant: the same Python work per point and
 interval as here, without the bit-identity to a serial run by construction.
-The measured throughput does not pay for that: 8 SPA points of 1 s (Euler,
-h = 1e-5) on 2 threads took 3.39 s here and 3.20 s with ``Batch`` driven
-one record interval at a time, on a machine loaded by other work.
+The measured throughput does not pay for that.
+
+Measured on this project's 2-core machine, idle otherwise, 8 SPA points of
+run 1 (different γ), h = 1e-5, native callbacks, wall time of the whole batch:
+
+==========================  ==========  ===========  =======
+                            1 thread    2 threads    ratio
+==========================  ==========  ===========  =======
+threads, Euler, 2 s each    4.76 s      2.92 s       1.63
+threads, RK4, 1 s each      7.92 s      4.45 s       1.78
+``Batch``, Euler, 2 s each  4.18 s      2.39 s       1.75
+==========================  ==========  ===========  =======
+
+``Batch`` there is driven one record interval at a time and only copies the
+state out: no grid-point checks, no record (the Python work that a batch
+with the record loop would add back, about the difference). The threads'
+ratio is below 2 by the Python work between chunks, which holds the GIL
+(largest under Euler, where a chunk of 100 steps is cheapest).
 """
 
 from __future__ import annotations
