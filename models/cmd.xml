@@ -31,7 +31,7 @@
 -->
 <mujoco model="cmd">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="1e-5" integrator="Euler" gravity="0 0 0">
+  <option timestep="2e-5" integrator="RK4" gravity="0 0 0">
     <flag contact="disable" autoreset="disable"/>
   </option>
 

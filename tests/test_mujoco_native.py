@@ -43,8 +43,9 @@ KINDS = {
 
 
 def scenario(*overrides, t_final=1.0, callbacks="native"):
+    """Run 1 on MuJoCo at h = 1e-5 s (the step counts below are derived from it)."""
     return load_scenario(RUN1, [f"sim.t_final={t_final}", f"sim.t_steady={t_final / 2}", 'sim.engine="mujoco"',
-                                f'sim.callbacks="{callbacks}"', *overrides])
+                                "sim.timestep=1e-5", f'sim.callbacks="{callbacks}"', *overrides])
 
 
 def run(*overrides, **kw):

@@ -108,8 +108,8 @@ def test_refine_halves_the_step_and_divides_the_tolerances():
 
 def test_a_refined_run_beyond_the_step_limit_is_refused_before_anything_runs(tmp_path, capsys):
     """1.5e9 MuJoCo steps are allowed; their 3e9 at h/2 are not: exit 2, one line, nothing written."""
-    args = ["--set", "sim.engine=mujoco", "--set", "sim.t_final=15000", "--set", "sim.record_dt=0.01",
-            "--set", "sim.t_steady=1"]
+    args = ["--set", "sim.engine=mujoco", "--set", "sim.timestep=1e-5", "--set", "sim.t_final=15000",
+            "--set", "sim.record_dt=0.01", "--set", "sim.t_steady=1"]
     sc = scenario(*(a for a in args if a != "--set"))
     assert unsupported(sc.plant.model, sc.sim) is None
     out = tmp_path / "r"

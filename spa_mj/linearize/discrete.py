@@ -177,6 +177,17 @@ def transition_check(scenario, timesteps=ORDER_TIMESTEPS) -> dict:
         differences at each of ``timesteps`` (s) and the measured slopes
         ``measured_order_A``, ``measured_order_B`` (``log(e1/e2)/log(h1/h2)``).
     """
+    if scenario.sim.integrator == "RK4":
+        # transitionFD refuses RK4 (the default integrator): check the same model and
+        # timestep under Euler, which is what transitionFD can linearize, and say so.
+        import dataclasses
+
+        euler = scenario.replace(sim=dataclasses.replace(scenario.sim, integrator="Euler"))
+        out = transition_check(euler, timesteps)
+        out["scenario_integrator"] = "RK4"
+        out["note"] = ("mjd_transitionFD refuses the scenario's RK4 integrator: the discrete check uses Euler "
+                       "on the same model and timestep")
+        return out
     out = mujoco_transition(scenario)
     out["expected_order"] = EXPECTED_ORDER
     out["expected_order_text"] = (

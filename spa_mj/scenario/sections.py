@@ -98,8 +98,10 @@ class SimConfig(Section):
     record_dt: float = key(0.001, Real(0.0, _T, lo_open=True), unit="s",
                            doc="uniform record grid; must divide t_final into whole steps")
     t_steady: float = key(10.0, Real(0.0, _T), unit="s", doc="start of the steady-state metric window; < t_final")
-    timestep: float = key(1e-5, Real(0.0, 1.0, lo_open=True), unit="s", doc="MuJoCo physics step")
-    integrator: str = key("Euler", Choice("Euler", "implicitfast", "RK4"), doc="MuJoCo integrator")
+    timestep: float = key(2e-5, Real(0.0, 1.0, lo_open=True), unit="s",
+                          doc="MuJoCo physics step (default chosen by measurement: docs/engines.md, 'Defaults')")
+    integrator: str = key("RK4", Choice("Euler", "implicitfast", "RK4"),
+                          doc="MuJoCo integrator (RK4 by default: Euler at 1e-5 s is 65x off on stiff adaptive loops)")
     control_mode: str = key(
         "continuous", Choice("continuous", "sampled"),
         doc='"continuous" (u evaluated in every physics step) or "sampled" (zero-order hold, MuJoCo)',
