@@ -134,7 +134,10 @@ class _NaNAfter(Controller):
 
 @pytest.mark.parametrize("engine", ENGINES)
 def test_nan_torque_keeps_the_tape_to_the_last_good_grid_point(engine):
-    a = assemble(sc_of("controller.kind=ideal", "sim.t_final=1", "sim.t_steady=0.5", engine=engine))
+    # Euler: every evaluation of a step from t_k lies at t_k, so the NaN after 0.5 s first
+    # touches the step that starts at 0.5 s (under RK4 the stage at t_k + h already does)
+    a = assemble(sc_of("controller.kind=ideal", "sim.t_final=1", "sim.t_steady=0.5", "sim.integrator=Euler",
+                       "sim.timestep=1e-5", engine=engine))
     a = dataclasses.replace(a, controller=_NaNAfter(a.controller.surface, 0.5))
     r = engines.simulate(a)
     assert r.diverged and "non-finite" in r.reason

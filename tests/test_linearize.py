@@ -357,7 +357,7 @@ def test_main_writes_json_and_bode(tmp_path, capsys):
     assert L.main(_sc(), as_json=True, out=out) == 0
     doc = json.loads(capsys.readouterr().out)
     assert sorted(p.name for p in out.iterdir()) == ["bode.png", "linearize.json", "manifest.json"]
-    assert json.loads((out / "linearize.json").read_text())["hurwitz"] == doc["hurwitz"]
+    assert json.loads((out / "linearize.json").read_text(encoding="utf-8"))["hurwitz"] == doc["hurwitz"]
     png = (out / "bode.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = struct.unpack(">II", png[16:24])
@@ -389,7 +389,7 @@ def test_cli_refuses_non_hurwitz(how, tmp_path):
         word = "c3*c2 > c1"
     else:
         f = tmp_path / "neg.toml"
-        f.write_text("[controller]\nc = [-27.0, -27.0, -9.0]\n")
+        f.write_text("[controller]\nc = [-27.0, -27.0, -9.0]\n", encoding="utf-8")
         r = _cli(str(f))
         word = "c1 > 0"
     assert r.returncode == 2

@@ -30,7 +30,8 @@ RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1
 
 
 def sc_of(*overrides, t_final=None):
-    ov = list(overrides)
+    """Run 1 under Euler at h = 1e-5 s, the former MuJoCo default (the step counts below are derived from it)."""
+    ov = ["sim.integrator=Euler", "sim.timestep=1e-5", *overrides]
     if t_final is not None:
         ov += [f"sim.t_final={t_final}", f"sim.t_steady={t_final / 2}"]
     return load_scenario(RUN1, ov)
@@ -83,7 +84,8 @@ def test_exception_in_callback_restores_and_next_run_equals_fresh_process(tmp_pa
         "from spa_mj.engines import mujoco as E\n"
         "from spa_mj.assemble import assemble\n"
         "from spa_mj.scenario import load_scenario\n"
-        f"sc = load_scenario({RUN1!r}, ['sim.t_final=0.05', 'sim.t_steady=0.025'])\n"
+        f"sc = load_scenario({RUN1!r}, ['sim.integrator=Euler', 'sim.timestep=1e-5', "
+        "'sim.t_final=0.05', 'sim.t_steady=0.025'])\n"
         "r = E.simulate(assemble(sc))\n"
         f"np.savez({str(tmp_path / 'fresh.npz')!r}, x=r.x, z=r.z, u=r.u)\n"
     )

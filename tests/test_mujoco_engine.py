@@ -45,7 +45,8 @@ def kind_set(kind):
 
 
 def sc_of(*overrides, t_final=None):
-    ov = list(overrides)
+    """Run 1 under Euler at h = 1e-5 s, the former MuJoCo default (step counts and stage times below derive from it)."""
+    ov = ["sim.integrator=Euler", "sim.timestep=1e-5", *overrides]
     if t_final is not None:
         ov += [f"sim.t_final={t_final}", f"sim.t_steady={t_final / 2}"]
     return load_scenario(RUN1, ov)
@@ -318,7 +319,8 @@ def test_backlash_parity_rk4():
 def test_cli_simulate_writes_model_xml(tmp_path):
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "spa_mj.cli", "simulate", RUN1, "--engine", "mujoco",
-           "--set", "sim.t_final=0.02", "--set", "sim.t_steady=0.01", "--no-plots", "--out", str(out)]
+           "--set", "sim.t_final=0.02", "--set", "sim.t_steady=0.01", "--set", "sim.timestep=1e-5", "--set", "sim.integrator=Euler",
+           "--no-plots", "--out", str(out)]
     subprocess.run(cmd, check=True, cwd=str(tmp_path), capture_output=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]  # nothing else in the cwd
     assert (out / "model.xml").read_text(encoding="utf-8").startswith("<mujoco")
