@@ -127,6 +127,7 @@ def step_plans(nstep: dict[str, int]) -> list[Plan]:
                     dn, run = r.data(native=True)
                     dp, _ = r.data()
                     py = PythonCallbacks(r.m, dp, r.a, False)
+                    rig["h"] = float(r.m.opt.timestep)
                     rig["bare"] = (Side("bare mj_step", r.stepper(bare, {}, n), n, "step"), lambda: r.problems(bare))
                     rig["native"] = (Side("native callbacks", r.stepper(dn, run.hooks, n), n, "step"),
                                      lambda: r.problems(dn, run))
@@ -134,9 +135,10 @@ def step_plans(nstep: dict[str, int]) -> list[Plan]:
                                      lambda: r.problems(dp))
                 return rig
 
-            def build(which, sides=sides):
+            def build(which, sides=sides, n=int(nstep[integ])):
                 s = sides()
-                return Pair(s[which][0], s["bare"][0], [s[which][1], s["bare"][1]])
+                what = f"h = {s['h']:g} s, {n} steps per block, engaged preset"
+                return Pair(s[which][0], s["bare"][0], [lambda: [what], s[which][1], s["bare"][1]])
 
             title = f"closed-loop step, {kind}, {integ}"
             plans.append(Plan(f"step_native_{kind}_{integ}", "step", f"{title}: native / bare",
