@@ -14,7 +14,7 @@ import statistics
 import pytest
 
 from spa_mj import cli
-from spa_mj.bench import Goal, Pair, Plan, Side, measure_pair, run_plan
+from spa_mj.bench import Goal, Pair, Plan, Side, core, measure_pair, run_plan
 from spa_mj.bench.report import document, figure_lines
 
 
@@ -82,6 +82,23 @@ def test_zero_cost_reference_gives_no_ratio_and_valid_json():
     assert any("a title" in line for line in figure_lines(fig))
 
 
+def test_other_processes_cpu(monkeypatch):
+    """Busy time of the machine less this process's own, over the wall time, in CPUs."""
+    clock = {"wall": 10.0, "busy": 500.0, "own": 3.0}
+    monkeypatch.setattr(core.time, "monotonic", lambda: clock["wall"])
+    monkeypatch.setattr(core, "_busy_seconds", lambda: clock["busy"])
+    monkeypatch.setattr(core, "_own_seconds", lambda: clock["own"])
+    meter = core.OtherCpu()
+    clock.update(wall=12.0, busy=503.0, own=4.0)  # 3 CPU-s busy in 2 s, 1 of them ours
+    assert meter.read() == 1.0
+    clock.update(wall=14.0, busy=507.0, own=7.0)  # since the start: 7 CPU-s busy in 4 s, 4 ours
+    assert meter.read() == 0.75
+    clock.update(own=11.0)  # ours (8 CPU-s) exceed the machine's 7 (tick rounding): clipped at 0
+    assert meter.read() == 0.0
+    monkeypatch.setattr(core, "_busy_seconds", lambda: math.nan)  # no /proc/stat
+    assert math.isnan(meter.read()) and core.finite_or_none(meter.read()) is None
+
+
 def test_goals():
     assert Goal("<=", 1.3).met(1.3) is True and Goal("<=", 1.3).met(1.31) is False
     assert Goal(">=", 1.8).met(1.9) is True and Goal(">=", 1.8).met(1.0) is False
@@ -136,10 +153,11 @@ def test_quick_json_end_to_end(capsys):
     assert status == 0 and not errors, errors
     assert set(doc["figures"]) == set(FIGURES)
     assert doc["mode"] == "quick" and doc["repeat"] == 1 and doc["machine"]["cpu_count"] >= 1
-    assert set(doc["load_1min"]) == {"before", "after"}
+    assert set(doc["load_1min"]) == {"before", "after"} and "other_cpu" in doc
     for key, goal in FIGURES.items():
         f = doc["figures"][key]
         assert f["rounds"] == 1 and f["order"] == "AB" and f["warmup"] == (key != "paper_run1_mujoco")
+        assert len(f["load_1min"]) == 2 and "other_cpu" in f
         assert f["ratio"] > 0 and f["a"]["median_s_per_unit"] > 0 and f["b"]["median_s_per_unit"] > 0
         if goal is None:
             assert f["goal"] is None and f["met"] is None

@@ -32,7 +32,7 @@ import json
 import sys
 import time
 
-from .core import Figure, Goal, Pair, PairResult, Plan, Side, load_1min, machine, measure_pair, run_plan
+from .core import Figure, Goal, OtherCpu, Pair, PairResult, Plan, Side, load_1min, machine, measure_pair, run_plan
 from .eval_figs import analytic_plan, eval_plans
 from .mujoco_figs import paper_run_plan, step_plans, threads_plans
 from .report import document, figure_lines, footer_lines, header_lines
@@ -58,8 +58,8 @@ _FULL = {
     "analytic_t_final": 5.0,
 }
 _QUICK = 0.05
-#: A 1-min load at or above this is not a quiet machine (said beside the threads figure).
-_QUIET_LOAD = 0.5
+#: Other processes using this many CPUs or more: not a quiet machine (said beside the threads goal).
+_QUIET_OTHERS = 0.2
 
 
 def plans(quick: bool = False, only=None) -> list[Plan]:
@@ -104,20 +104,22 @@ def run(quick: bool = False, repeat: int | None = None, swap: bool = True, only=
     info = machine()
     t0 = time.perf_counter()
     before = load_1min()
+    meter = OtherCpu()
     say(header_lines(mode, repeat, swap, info, before))
     figures = []
     for plan in plans(quick, only):
         fig = run_plan(plan, repeat, swap=swap)
-        if fig.group == "threads" and fig.goal is not None and fig.load and max(fig.load) >= _QUIET_LOAD:
-            fig.notes.append(f"the goal is for a quiet machine: the 1-min load was {max(fig.load):.2f} here "
-                             f"(with other jobs running, 2 threads do not have {info['cpus_usable']} CPUs to "
-                             "themselves)")
+        busy = fig.other_cpu
+        if fig.group == "threads" and fig.goal is not None and busy is not None and busy >= _QUIET_OTHERS:
+            fig.notes.append(f"the goal is for a quiet machine: other processes used {busy:.2f} of "
+                             f"{info['cpus_usable']} CPUs meanwhile")
         figures.append(fig)
         say(figure_lines(fig))
     after = load_1min()
+    others = meter.read()
     elapsed = time.perf_counter() - t0
-    say(footer_lines(figures, after, elapsed))
-    return document(mode, repeat, swap, info, (before, after), elapsed, figures)
+    say(footer_lines(figures, after, elapsed, others))
+    return document(mode, repeat, swap, info, (before, after), elapsed, figures, others)
 
 
 def main(quick: bool = False, as_json: bool = False, repeat: int | None = None, swap: bool = True,

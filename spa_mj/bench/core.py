@@ -29,8 +29,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-__all__ = ["Side", "Pair", "Plan", "PairResult", "Goal", "Figure", "measure_pair", "run_plan", "load_1min", "machine",
-           "finite_or_none"]
+__all__ = ["Side", "Pair", "Plan", "PairResult", "Goal", "Figure", "measure_pair", "run_plan", "load_1min",
+           "OtherCpu", "machine", "finite_or_none"]
 
 
 @dataclass(frozen=True)
@@ -213,6 +213,7 @@ class Figure:
     b: Side | None = None
     result: PairResult | None = None
     load: tuple[float, float] | None = None
+    other_cpu: float | None = None
     notes: list[str] = field(default_factory=list)
     error: str | None = None
     warmup: int = 1
@@ -258,6 +259,7 @@ class Figure:
             "goal": {"op": self.goal.op, "value": self.goal.value} if self.goal else None,
             "met": self.met,
             "load_1min": [finite_or_none(x) for x in self.load] if self.load else None,
+            "other_cpu": finite_or_none(self.other_cpu),
             "notes": list(self.notes),
             "error": self.error,
         }
@@ -284,7 +286,7 @@ def _one_line(exc: BaseException) -> str:
 def run_plan(plan: Plan, repeat: int, *, swap: bool = True,
              clock: Callable[[], float] = time.perf_counter) -> Figure:
     """Build and measure one figure (``plan.warmup`` warm-up blocks); the 1-min load is read
-    before and after.
+    before and after, and the CPU other processes used meanwhile (:class:`OtherCpu`).
 
     An exception while building or measuring does not propagate: the figure
     is returned unmeasured with ``error`` set to one line (KeyboardInterrupt
@@ -292,6 +294,7 @@ def run_plan(plan: Plan, repeat: int, *, swap: bool = True,
     """
     fig = Figure(plan.key, plan.group, plan.title, plan.goal, warmup=plan.warmup)
     before = load_1min()
+    meter = OtherCpu()
     try:
         pair = plan.build()
         fig.a, fig.b = pair.a, pair.b
@@ -306,6 +309,7 @@ def run_plan(plan: Plan, repeat: int, *, swap: bool = True,
         fig.result = None
         fig.error = _one_line(exc)
     fig.load = (before, load_1min())
+    fig.other_cpu = meter.read()
     return fig
 
 
@@ -315,6 +319,48 @@ def load_1min() -> float:
         return float(os.getloadavg()[0])
     except (OSError, AttributeError):
         return math.nan
+
+
+class OtherCpu:
+    """CPU time used by *other* processes since creation, in CPUs (0 = nobody else ran).
+
+    The 1-min load average counts the bench itself (about 1 while it runs)
+    and lags by a minute; this reads the machine's busy time from
+    ``/proc/stat`` (user, nice, system, irq, softirq, and steal: time a
+    hypervisor gave to other guests) and subtracts this process's own CPU
+    time (``os.times``, all its threads), over the wall time elapsed. Linux
+    only; elsewhere :meth:`read` gives NaN.
+    """
+
+    def __init__(self):
+        self._t0 = time.monotonic()
+        self._busy0 = _busy_seconds()
+        self._own0 = _own_seconds()
+
+    def read(self) -> float:
+        """Average number of CPUs busy with other work since creation."""
+        busy = _busy_seconds()
+        wall = time.monotonic() - self._t0
+        if not (math.isfinite(busy) and math.isfinite(self._busy0)) or wall <= 0:
+            return math.nan
+        return max(0.0, (busy - self._busy0) - (_own_seconds() - self._own0)) / wall
+
+
+def _busy_seconds() -> float:
+    try:
+        with open("/proc/stat", encoding="utf-8") as f:
+            fields = f.readline().split()
+        if fields[0] != "cpu":
+            return math.nan
+        user, nice, system, _idle, _iowait, irq, softirq, steal = (int(v) for v in fields[1:9])
+        return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+def _own_seconds() -> float:
+    t = os.times()
+    return t.user + t.system
 
 
 def _version(name: str) -> str | None:

@@ -33,9 +33,10 @@ def header_lines(mode: str, repeat: int, swap: bool, machine: dict, load_before:
         f"machine: {machine['cpu_count']} CPUs ({machine['cpus_usable']} usable), {machine['processor']}, "
         f"{machine['platform']}",
         f"versions: {versions}",
-        f"load (1-min average) before: {_load(load_before)}",
+        f"load (1-min average) before: {_load(load_before)} (while the bench runs it counts the bench too, about 1)",
+        "  others = CPUs busy with other processes during the figure (/proc/stat less the bench's own CPU time)",
         "",
-        f"{'figure':{_W}s} {'A':>15s} {'B':>15s} {'A/B':>6s} {'range':>11s} {'goal':>7s} {'met':>4s} {'load':>9s}",
+        f"{'figure':{_W}s} {'A':>15s} {'B':>15s} {'A/B':>6s} {'range':>11s} {'goal':>7s} {'met':>4s} {'others':>6s}",
     ]
 
 
@@ -58,9 +59,9 @@ def figure_lines(fig: Figure) -> list[str]:
     met = {True: "yes", False: "NO", None: ""}[fig.met] if fig.goal is not None else ""
     if fig.goal is not None and fig.met is None:
         met = "-"
-    load = f"{_load(fig.load[0])}-{_load(fig.load[1])}" if fig.load else ""
+    others = _load(fig.other_cpu)
     title = fig.title if len(fig.title) <= _W else fig.title[: _W - 1] + "…"
-    lines = [f"{title:{_W}s} {a:>15s} {b:>15s} {_num(fig.ratio):>6s} {rng:>11s} {goal:>7s} {met:>4s} {load:>9s}"]
+    lines = [f"{title:{_W}s} {a:>15s} {b:>15s} {_num(fig.ratio):>6s} {rng:>11s} {goal:>7s} {met:>4s} {others:>6s}"]
     if fig.a is not None and r is not None:
         lines.append(f"    A = {fig.a.label}, B = {fig.b.label}")
     for note in fig.notes:
@@ -77,19 +78,20 @@ def goals_summary(figures: list[Figure]) -> dict:
     return {"total": len(with_goal), "met": met, "all_met": bool(with_goal) and met == len(with_goal)}
 
 
-def footer_lines(figures: list[Figure], load_after: float, elapsed: float) -> list[str]:
-    """The lines after the table: goals met, failures, the load after, elapsed time."""
+def footer_lines(figures: list[Figure], load_after: float, elapsed: float, other_cpu: float) -> list[str]:
+    """The lines after the table: goals met, failures, the load after, other processes' CPU, elapsed time."""
     g = goals_summary(figures)
     failed = [f.key for f in figures if f.error]
     lines = ["", f"goals met: {g['met']} of {g['total']}"]
     if failed:
         lines.append(f"not measured: {', '.join(failed)}")
-    lines.append(f"load (1-min average) after: {_load(load_after)}; {elapsed:.0f} s in all")
+    lines.append(f"load (1-min average) after: {_load(load_after)}; other processes used {_load(other_cpu)} CPUs "
+                 f"on average; {elapsed:.0f} s in all")
     return lines
 
 
 def document(mode: str, repeat: int, swap: bool, machine: dict, load: tuple[float, float],
-             elapsed: float, figures: list[Figure]) -> dict:
+             elapsed: float, figures: list[Figure], other_cpu: float | None = None) -> dict:
     """The ``--json`` document: every figure, its goal and whether it was met (no NaN anywhere)."""
     return {
         "command": "spa-mj bench",
@@ -98,6 +100,7 @@ def document(mode: str, repeat: int, swap: bool, machine: dict, load: tuple[floa
         "swap": swap,
         "machine": machine,
         "load_1min": {"before": finite_or_none(load[0]), "after": finite_or_none(load[1])},
+        "other_cpu": finite_or_none(other_cpu),
         "elapsed_s": finite_or_none(elapsed),
         "figures": {f.key: f.to_dict() for f in figures},
         "goals": goals_summary(figures),
