@@ -22,13 +22,14 @@ import numpy as np
 import pytest
 
 from spa_mj.assemble import assemble
-from spa_mj.controllers import CONTROLLERS, Controller, ControllerConfig
+from spa_mj.controllers import CONTROLLERS, ControllerConfig
 from spa_mj.engines import simulate
 from spa_mj.metrics import compute_metrics
 from spa_mj.results import metrics_document, write_results
 from spa_mj.scenario import load_scenario
 from spa_mj.schema import Real, key, kind_key
 from spa_mj.surface import ErrorSurface
+from tests.test_registry import ToyPD as _RegistryToyPD
 
 #: The paper's run 1, engaged preset (a file of the repository, found from this file).
 RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")
@@ -93,18 +94,10 @@ def test_metrics_json_records_callbacks(tmp_path):
         assert doc["setup_time_s"] > 0.0 and doc["wall_time_s"] > 0.0 and doc["peak_abs_u"] >= doc["max_abs_u"]
 
 
-class ToyPD(Controller):
-    """``u = -(kp e0 + kd e1)``: a user's controller with no compiled kernel."""
+class ToyPD(_RegistryToyPD):
+    """The registry test's PD law under a kind of its own: a user's controller with no compiled kernel."""
 
     name = "toy_pd_native_test"
-
-    def __init__(self, surface, kp, kd):
-        super().__init__(surface)
-        self.kp, self.kd = kp, kd
-
-    def evaluate(self, t, x, z):
-        r = self.surface.reference.derivatives(t)
-        return -(self.kp * (float(x[0]) - r[0]) + self.kd * (float(x[1]) - r[1])), np.zeros(0)
 
 
 @dataclass(frozen=True)
