@@ -47,12 +47,33 @@ def state_problem(x, z, bound: float) -> str | None:
     bound : float
         ``sim.divergence_bound``: the largest allowed ``|x_i|``.
     """
+    if _within(x, bound) and _finite(z):  # the common case, without NumPy's per-call cost
+        return None
     x = np.asarray(x, dtype=float)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(np.asarray(z, dtype=float)))):
         return "non-finite state"
     if x.size and float(np.max(np.abs(x))) > bound:
         return f"|x| exceeded divergence_bound = {bound:g}"
     return None
+
+
+def _values(a) -> list:
+    return a.tolist() if isinstance(a, np.ndarray) else list(a)
+
+
+def _within(x, bound: float) -> bool:
+    """Every ``|x_i| <= bound`` (False for a NaN or an infinity)."""
+    for v in _values(x):
+        if not -bound <= v <= bound:
+            return False
+    return True
+
+
+def _finite(z) -> bool:
+    """Every ``z_i`` finite (False may also mean a sum that overflowed: the exact check decides)."""
+    if len(z) > 16:
+        return bool(np.isfinite(z).all())
+    return math.isfinite(sum(_values(z)))  # NaN or inf anywhere makes the sum non-finite
 
 
 def exception_problem(exc: BaseException, x, z, bound: float) -> str | None:
