@@ -8,6 +8,7 @@ folder: one line on stderr, checked before anything runs, nothing written);
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import signal
 import sys
@@ -111,7 +112,29 @@ def _parser() -> argparse.ArgumentParser:
     ben.add_argument("--no-swap", action="store_true", help="A B in every round (default: B A in alternate rounds)")
     ben.add_argument("--only", type=_bench_groups, default=None, metavar="GROUPS",
                      help="comma-separated figure groups: step, run, threads, eval, analytic (default: all)")
+    for name, (module, text) in MODULE_COMMANDS.items():
+        mod = _command_module(module)
+        if mod is not None:
+            mod.add_arguments(sub.add_parser(name, help=text))
     return p
+
+
+MODULE_COMMANDS = {
+    "margin": ("spa_mj.margin", "find the largest value of a key for which a metric stays within a limit"),
+    "tune": ("spa_mj.tune", "tune a controller's parameters with Optuna under one trial budget"),
+}
+"""Commands defined in a module of their own: ``name -> (module, help)``. The
+module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit
+status) and imports nothing heavy at its top level."""
+
+
+def _command_module(module: str):
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name == module:  # not written yet
+            return None
+        raise
 
 
 def _load(args):
@@ -259,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         args = _parser().parse_args(argv)
+        if args.command in MODULE_COMMANDS:
+            return _command_module(MODULE_COMMANDS[args.command][0]).run(args)
         return COMMANDS[args.command](args)
     except (ScenarioError, UsageError, OutFolderError) as exc:
         _error("error: ", exc)
