@@ -174,13 +174,48 @@ def _report(rows: list[dict], engine: str, quick: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
+class _Lines:
+    """Stand-in for :class:`spa_mj.progress.Progress` when that module is absent: nothing
+    beyond the per-run lines."""
+
+    def __init__(self, total: int, desc: str, quiet: bool = False, stream=None):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, status: str, n: int = 1) -> None:
+        pass
+
+
+def _progress_class():
+    try:
+        from .progress import Progress
+    except ModuleNotFoundError as exc:
+        if exc.name != f"{__package__}.progress":
+            raise
+        return _Lines
+    return Progress
+
+
 def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, plots: bool = True,
-              progress=print) -> list[dict]:
+              progress=print, quiet: bool = False) -> list[dict]:
     """Run :data:`RUNS` on ``engine`` and write the study folder ``out`` (complete or absent).
 
     Every run's scenario is resolved and checked, and ``out`` claimed, before
     the first run starts. A diverged run is a result: its folder is written
     and the report marks it.
+
+    Parameters
+    ----------
+    progress : callable
+        Receives one line per finished run (its metrics), unless ``quiet``.
+    quiet : bool
+        No progress output at all (neither the per-run lines nor the
+        :class:`spa_mj.progress.Progress` counter on stderr).
 
     Returns
     -------
@@ -198,7 +233,8 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
         check_supported(sc)
         study.append((run, sc, assemble(sc)))
     rows, records = [], {}
-    with atomic_folder(out, "reproduce") as tmp:
+    Progress = _progress_class()
+    with atomic_folder(out, "reproduce") as tmp, Progress(len(study), "reproduce", quiet=quiet) as bar:
         for run, sc, assembly in study:
             rec = simulate(assembly)
             doc = write_results(rec, sc, tmp / run.name, plots=plots)
@@ -207,9 +243,11 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
                        preset=run.preset, max_hh=float(hh.max()) if hh.size else None, **doc)
             rows.append(row)
             records[run.name] = rec
+            bar.update("diverged" if rec.diverged else "ok")
             status = f"DIVERGED at t = {_fmt(rec.diverged_at)} s" if rec.diverged else "ok"
-            progress(f"{run.name:16s} rms e = {_fmt(doc['rms_error_ss'])} rad  max|u| = {_fmt(doc['max_abs_u'])} N m"
-                     f"  ({rec.wall_time_s:.1f} s, {status})")
+            if not quiet:
+                progress(f"{run.name:16s} rms e = {_fmt(doc['rms_error_ss'])} rad  max|u| = "
+                         f"{_fmt(doc['max_abs_u'])} N m  ({rec.wall_time_s:.1f} s, {status})")
         if plots:
             _figures(records, tmp)
         (tmp / "summary.json").write_text(json.dumps(rows, indent=2, allow_nan=False) + "\n", encoding="utf-8")

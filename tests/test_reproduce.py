@@ -48,3 +48,17 @@ def test_reproduce_survives_a_diverged_run(tmp_path, monkeypatch, capsys):
     assert "not measured (run1_literal, run2_literal not run)" in report
     assert (out / "paper_figs_3_to_6.png").stat().st_size > 0 and (out / "blowup" / "metrics.json").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
+
+
+def test_reproduce_quiet_prints_nothing(tmp_path, monkeypatch, capsys):
+    """``quiet=True``: neither the per-run lines nor a progress counter."""
+    from spa_mj import reproduce as rp
+
+    monkeypatch.setattr(rp, "RUNS", (rp.RUNS[2],))
+    lines = []
+    rows = rp.reproduce(tmp_path / "rep", quick=True, plots=False, progress=lines.append, quiet=True)
+    assert [r["name"] for r in rows] == ["run1_engaged"] and lines == []
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""
+    rp.reproduce(tmp_path / "rep2", quick=True, plots=False, progress=lines.append)
+    assert len(lines) == 1 and lines[0].startswith("run1_engaged")
