@@ -50,6 +50,8 @@ KINDS = ("run", "reproduce", "linearize")
 
 _LOCK, _TMP, _OLD = ".spa-mj-lock", ".spa-mj-tmp-", ".spa-mj-old-"
 _SWEEP_FILES = ("summary.json", "summary.csv")
+_STUDY_FILES = {"sweep": _SWEEP_FILES}
+"""Files a study folder of each kind may hold beside ``runs/`` (``tune`` registers its own)."""
 
 
 class OutFolderError(ValueError):
@@ -177,7 +179,7 @@ def _foreign(folder: Path, kind: str) -> str | None:
     if man["kind"] != kind:
         return f"holds a spa-mj '{man['kind']}' output, not a '{kind}' one"
     listed = set(man["files"]) | {MANIFEST}
-    if kind == "sweep":
+    if kind in _STUDY_FILES:
         for entry in os.scandir(folder):
             if entry.name == "runs" and entry.is_dir(follow_symlinks=False):
                 for point in os.scandir(entry.path):
@@ -426,10 +428,18 @@ class study_folder(_Claimed):
     study, must be absent, empty or an earlier study, and gets a manifest of
     kind ``sweep`` at once, so that an interrupted study is recognised and
     resumed. Yields ``target`` (resolved).
+
+    ``kind`` (default ``sweep``) and ``files``, the names the study may hold
+    beside ``runs/``, let another study command (``spa-mj tune``) use the same
+    folder discipline under its own kind.
     """
 
-    def __init__(self, target: str | os.PathLike):
-        super().__init__(target, "sweep")
+    def __init__(self, target: str | os.PathLike, kind: str = "sweep", files: tuple[str, ...] | None = None):
+        if files is not None:
+            _STUDY_FILES[kind] = tuple(files)
+        elif kind not in _STUDY_FILES:
+            raise ValueError(f"study_folder kind {kind!r} has no file list")
+        super().__init__(target, kind)
 
     def __enter__(self) -> Path:
         t = self._open()
@@ -438,8 +448,8 @@ class study_folder(_Claimed):
                 t.mkdir()
                 self.made.append(t)
             (t / "runs").mkdir(exist_ok=True)
-            present = [f for f in _SWEEP_FILES if (t / f).is_file()]
-            _write_manifest(t, "sweep", present)
+            present = [f for f in _STUDY_FILES[self.kind] if (t / f).is_file()]
+            _write_manifest(t, self.kind, present)
             for folder in (t, t / "runs"):
                 clean_stale_in(folder)
         except OSError as exc:
@@ -451,7 +461,7 @@ class study_folder(_Claimed):
         try:
             t = self.target
             self.made = []
-            _write_manifest(t, "sweep", [f for f in _SWEEP_FILES if (t / f).is_file()])
+            _write_manifest(t, self.kind, [f for f in _STUDY_FILES[self.kind] if (t / f).is_file()])
         except OSError:
             if exc_type is None:
                 raise
