@@ -92,17 +92,25 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true", help="5 s runs instead of the paper's 20 s")
     rep.add_argument("--out", default="results/reproduce", help="study folder (default: results/reproduce)")
     rep.add_argument("--no-plots", action="store_true")
+    rep.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     swp = sub.add_parser("sweep", help="run a grid or random study over scenario keys (resumable)")
     swp.add_argument("sweep", help="sweep TOML file")
     swp.add_argument("--workers", type=_workers, default=1,
                      help=f"parallel workers, 1..{MAX_WORKERS} (default 1): processes, or threads for the MuJoCo "
                           "points with --executor threads")
-    swp.add_argument("--executor", choices=("process", "threads", "serial"), default="process",
-                     help="process: one worker process per point (default); threads: MuJoCo points on threads "
-                          "of this process (native callbacks), analytic points in processes; serial: one by one")
+    swp.add_argument("--executor", choices=("process", "threads", "serial", "dask"), default="process",
+                     help="process: points in worker processes (default); threads: MuJoCo points on threads "
+                          "of this process (native callbacks), analytic points in processes; serial: one by one "
+                          "in this process; dask: a dask.distributed cluster (--scheduler, or a local one of "
+                          "--workers processes)")
+    swp.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                     help="address of a running dask scheduler (with --executor dask); this process writes "
+                          "every point's folder")
     swp.add_argument("--out", help="study folder (default: results/sweep-<file>)")
-    swp.add_argument("--plots", action="store_true", help="write figures for every point")
+    swp.add_argument("--plots", action="store_true",
+                     help="write figures for every point and the study figures study_<metric>.png")
+    swp.add_argument("--quiet", action="store_true", help="no progress bar or lines on stderr")
 
     ben = sub.add_parser("bench", help="measure the speed ratios side by side (MuJoCo callbacks, threads, controllers)")
     ben.add_argument("--quick", action="store_true", help="every measurement shortened (noisier figures)")
@@ -130,11 +138,14 @@ status) and imports nothing heavy at its top level."""
 
 def _command_module(module: str):
     try:
-        return importlib.import_module(module)
+        mod = importlib.import_module(module)
     except ModuleNotFoundError as exc:
         if exc.name == module:  # not written yet
             return None
         raise
+    if not (callable(getattr(mod, "add_arguments", None)) and callable(getattr(mod, "run", None))):
+        return None  # a package without the command's entry points (yet)
+    return mod
 
 
 def _load(args):
@@ -225,7 +236,9 @@ def cmd_linearize(args) -> int:
 def cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
-    rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots, progress=_say)
+    kwargs = {"quiet": True} if args.quiet and _accepts(reproduce, "quiet") else {}
+    rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots, progress=_say,
+                     **kwargs)
     _say(f"report     {Path(args.out) / 'report.md'}")
     diverged = [r["name"] for r in rows if r["diverged"]]
     if diverged:
@@ -233,12 +246,20 @@ def cmd_reproduce(args) -> int:
     return 1 if diverged else 0
 
 
+def _accepts(func, name: str) -> bool:
+    import inspect
+
+    return name in inspect.signature(func).parameters
+
+
 def cmd_sweep(args) -> int:
     from .sweep import run_sweep
 
+    if args.scheduler is not None and args.executor != "dask":
+        raise UsageError("--scheduler is for --executor dask (see spa-mj sweep --help)")
     out = Path(args.out) if args.out else Path("results") / f"sweep-{Path(args.sweep).stem or 'study'}"
     rows = run_sweep(args.sweep, out, workers=args.workers, executor=args.executor, plots=args.plots,
-                     progress=_say)
+                     quiet=args.quiet, scheduler=args.scheduler)
     failed = [r for r in rows if r["status"] == "failed"]
     diverged = sum(r["status"] == "diverged" for r in rows)
     _say(f"summary    {out / 'summary.csv'}   ({len(rows)} points, {diverged} diverged, {len(failed)} failed)")
@@ -282,9 +303,12 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         args = _parser().parse_args(argv)
-        if args.command in MODULE_COMMANDS:
-            return _command_module(MODULE_COMMANDS[args.command][0]).run(args)
-        return COMMANDS[args.command](args)
+        from .executors import one_blas_thread
+
+        with one_blas_thread():  # the same numbers as in a sweep, on any machine (spa_mj.executors)
+            if args.command in MODULE_COMMANDS:
+                return _command_module(MODULE_COMMANDS[args.command][0]).run(args)
+            return COMMANDS[args.command](args)
     except (ScenarioError, UsageError, OutFolderError) as exc:
         _error("error: ", exc)
         return 2

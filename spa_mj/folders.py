@@ -50,6 +50,7 @@ KINDS = ("run", "reproduce", "linearize")
 
 _LOCK, _TMP, _OLD = ".spa-mj-lock", ".spa-mj-tmp-", ".spa-mj-old-"
 _SWEEP_FILES = ("summary.json", "summary.csv")
+_STUDY_FIGURE = ("study_", ".png")  # study_<metric>.png, the study figures of ``sweep --plots``
 _STUDY_FILES = {"sweep": _SWEEP_FILES}
 """Files a study folder of each kind may hold beside ``runs/`` (``tune`` registers its own)."""
 
@@ -468,6 +469,16 @@ class study_folder(_Claimed):
         finally:
             self._close()
         return False
+
+
+def _study_files(t: Path) -> list[str]:
+    """The files of a study folder the tool wrote: the summaries and the study figures."""
+    out = [f for f in _SWEEP_FILES if (t / f).is_file()]
+    for entry in os.scandir(t):
+        name = entry.name
+        if name.startswith(_STUDY_FIGURE[0]) and name.endswith(_STUDY_FIGURE[1]) and entry.is_file(follow_symlinks=False):
+            out.append(name)
+    return sorted(out)
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

@@ -13,7 +13,7 @@ from spa_mj.scenario import ScenarioError
 from spa_mj.sweep import MAX_POINTS, load_sweep, point_id, run_sweep
 
 SHORT = '[set]\n"sim.t_final" = 0.5\n"sim.t_steady" = 0.25\n'
-QUIET = {"progress": lambda *_: None}
+QUIET = {"quiet": True}
 
 
 def _write(tmp_path, body, name="sw.toml"):
@@ -133,7 +133,7 @@ def test_failed_point_is_isolated_and_resume_skips_done_points(tmp_path, monkeyp
     assert [bool(r.get("resumed")) for r in rows2] == [True, False, True]
     assert _json(out / rows2[0]["folder"] / "metrics.json") == first
     assert (out / "summary.csv").read_text(encoding="utf-8").count("\n") == 4
-    assert [r["index"] for r in _json(out / "summary.json")] == [0, 1, 2]
+    assert [r["index"] for r in _json(out / "summary.json")["points"]] == [0, 1, 2]
 
 
 def test_resume_from_a_differently_spelled_path_and_an_extended_grid(tmp_path, monkeypatch):
