@@ -167,7 +167,7 @@ def test_sweep_threads_executor_matches_process_executor(tmp_path):
     for ex in ("threads", "process"):
         out = tmp_path / ex
         assert cli.main(["sweep", str(f), "--executor", ex, "--workers", "2", "--out", str(out)]) == 0
-        rows[ex] = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+        rows[ex] = json.loads((out / "summary.json").read_text(encoding="utf-8"))["points"]
     assert len(rows["threads"]) == len(rows["process"]) == 8
     for a, b in zip(rows["threads"], rows["process"], strict=True):
         assert a["status"] == b["status"] == "ok"
@@ -175,3 +175,53 @@ def test_sweep_threads_executor_matches_process_executor(tmp_path):
     for r in rows["threads"]:
         doc = json.loads((tmp_path / "threads" / r["folder"] / "metrics.json").read_text(encoding="utf-8"))
         assert doc.get("callbacks") == ("native" if doc["engine"] == "mujoco" else None)
+
+
+def test_points_step_on_mujoco_batch(monkeypatch):
+    """The wave's points are stepped by mujoco.batch.Batch on the asked threads: every mj_step
+    of every point goes through Batch.step; models of different MjData sizes in one hook group
+    (full_rbf with 3 and 5 centres: other userdata and act sizes) step in separate batches."""
+    from mujoco.batch import Batch
+
+    calls = []
+    step = Batch.step
+
+    def counted(self, ids=None, nstep=1, **kw):
+        calls.append((self.nthread, self.nsim, len(ids), nstep))
+        return step(self, ids, nstep, **kw)
+
+    monkeypatch.setattr(Batch, "step", counted)
+    rbf = [sc('controller={kind="full_rbf"}', f"controller.rbf.centers={c}", t_final=0.05)
+           for c in ("[-1.0, 0.0, 1.0]", "[-1.0, -0.5, 0.0, 0.5, 1.0]", "[-1.0, 0.0, 1.0]")]
+    scs = [sc(*POINTS[0], t_final=0.05), sc(*POINTS[1], t_final=0.05)] + rbf
+    alone = [simulate(assemble(s)) for s in scs]
+    calls.clear()
+    batch = run_batch([assemble(s) for s in scs], workers=2)
+    for a, b in zip(alone, batch, strict=True):
+        _same(a, b)
+    assert sum(n * nstep for _, _, n, nstep in calls) == sum(r.steps for r in batch)
+    assert {nsim for _, nsim, _, _ in calls} == {2, 1}  # the two SPA points; the 5-centre network alone
+    assert {nthread for nthread, _, _, _ in calls} == {2, 1}  # a batch of one needs no second thread
+
+
+def test_a_batch_that_stops_stepping_fails_its_points_cleanly(monkeypatch):
+    """Batch.step raising (a MuJoCo failure outside any one simulation) fails every point of the
+    wave with one EngineError each; no thread is left waiting and the hooks are restored."""
+    from mujoco.batch import Batch
+
+    n = [0]
+    step = Batch.step
+
+    def failing(self, ids=None, nstep=1, **kw):
+        n[0] += 1
+        if n[0] > 3:
+            raise RuntimeError("simulated failure")
+        return step(self, ids, nstep, **kw)
+
+    monkeypatch.setattr(Batch, "step", failing)
+    out = list(iter_batch([assemble(sc(*POINTS[0], t_final=0.05)) for _ in range(3)], workers=2))
+    assert sorted(i for i, _, _ in out) == [0, 1, 2]
+    for _, rec, exc in out:
+        assert rec is None and isinstance(exc, EngineError) and "simulated failure" in str(exc)
+    assert installed_hooks() == [] and not running()
+    assert not [t for t in threading.enumerate() if t.name.startswith("spa-mj-batch")]

@@ -1,68 +1,57 @@
-"""Batched MuJoCo runs in one process: threads, each stepping its own MjData.
+"""Batched MuJoCo runs in one process, stepped together on ``mujoco.batch.Batch``.
 
-:func:`run_batch` runs a list of assemblies on ``workers`` threads and
-returns their records; :func:`iter_batch` yields them as they finish. Each
-point is :func:`~spa_mj.engines.mujoco.engine.build_point` then
+:func:`run_batch` runs a list of assemblies and returns their records;
+:func:`iter_batch` yields them as they finish. Each point is
+:func:`~spa_mj.engines.mujoco.engine.build_point` then
 :func:`~spa_mj.engines.mujoco.engine.run_point`, the very functions
 :func:`~spa_mj.engines.mujoco.simulate` calls, on that point's own model and
-data: a point run in a batch is bit-identical to the point run alone by
-construction (tests/test_batch.py checks ``t``, ``x``, ``u``, ``z``).
+data; only the stepping differs: between two grid points the record loop
+hands the point's state to a ``mujoco.batch.Batch`` (:class:`_Lockstep`),
+which steps every point that is waiting at once on ``workers`` C++ threads
+without the GIL, and loads the state back. ``Batch.step`` is ``mj_step`` on
+the same state (MuJoCo documents it bit-identical to a loop over one
+``MjData`` per simulation at any thread count), so a point run in a batch is
+bit-identical to the point run alone: tests/test_batch.py checks ``t``,
+``x``, ``u``, ``z``, the stage peak, the step count and MuJoCo's log.
 
-Why this works. MuJoCo's callbacks are process-global, but the native
-callbacks (:mod:`spa_mj.native`) keep every per-run number (parameters and
-scratch: the stage's ``u``, the peak, the counters) in each ``MjData``'s
-``userdata``; the compiled code holds only per-process constants. So one pair
-of hooks serves every ``MjData`` of the same kernel pair at once, and
-``mujoco.mj_step`` releases the GIL while it steps. Points are grouped by the
-hooks they need (controller kernel x disturbance kernel x whether the motor
-has user dynamics, i.e. continuous mode with controller state); a group runs
-in waves of :data:`WAVE_PER_WORKER` x ``workers`` points: the wave's models are
-compiled with every hook cleared (compiling runs callbacks), the group's hooks
-are installed once, the threads take points from the wave until it is empty,
-and the hooks are restored. The whole batch holds the callbacks lock
+Why this works. MuJoCo's callbacks are process-global, and ``Batch``
+accepts only C ones (it raises ``ValueError`` on Python callbacks). The
+native callbacks (:mod:`spa_mj.native`) are C functions that keep every
+per-run number (parameters and scratch: the stage's ``u``, the peak, the
+counters) in each ``MjData``'s ``userdata``, which is part of the state row
+``Batch`` saves and restores (``mjSTATE_INTEGRATION``); the compiled code
+holds only per-process constants. So one pair of hooks serves every
+simulation of the same kernel pair at once. Points are grouped by the hooks
+they need (controller kernel x disturbance kernel x whether the motor has
+user dynamics, i.e. continuous mode with controller state); a group runs in
+waves of :data:`WAVE_PER_WORKER` x ``workers`` points: the wave's models are
+compiled with every hook cleared (compiling runs callbacks), the group's
+hooks are installed once, the wave's points (those whose ``MjData`` sizes
+agree: ``Batch.set_models``) step together until each has ended, and the
+hooks are restored. The whole batch holds the callbacks lock
 (:func:`~.callbacks.hold_callbacks`): an unrelated run in the same process
-is refused meanwhile. MuJoCo's warnings are routed to the run of the thread
-that raised them (each run's ``mujoco_log`` is its own).
+is refused meanwhile. MuJoCo's warnings raised while stepping are given to
+the runs whose warning counters rose in that call (each run's
+``mujoco_log`` is its own).
 
 Points that cannot share hooks run one after the other through the normal
 path (:func:`~spa_mj.engines.mujoco.simulate` under the batch's hold), which
 records the fallback: Python callbacks (``sim.callbacks = "python"``, a
 controller or disturbance without a kernel, offsets that do not verify: a
-Python callback reads the one ``MjData`` it was built for, so such runs
-cannot overlap), and analytic points (no hooks; threads would gain nothing
+Python callback reads the one ``MjData`` it was built for, and ``Batch``
+refuses it), and analytic points (no hooks; threads would gain nothing
 under the GIL).
 
-Why not ``mujoco.rollout`` or ``mujoco.Batch``. Both step on C++ threads of
-their own and accept C callbacks. ``rollout`` returns every step's state
-(2e6 steps per paper run, where the record loop keeps one step in 100), and
-each of its threads steps the elements given to it on one ``MjData``, so
-points with different parameters in ``userdata`` cannot share a thread.
-``Batch`` keeps one state row per simulation (``userdata`` included) and,
-through ``set_models``, one model per simulation of a common layout; but the
-record loop on it would be a second implementation: step the simulations
-still running one record interval at a time (``step(ids, nstep=100)``),
-read and check every grid point, stop a simulation at its first failure
-(MuJoCo's warnings included) and, in sampled mode, evaluate every controller
-in Python at each sample instant: the same Python work per point and
-interval as here, without the bit-identity to a serial run by construction.
-The measured throughput does not pay for that.
+Why not ``mujoco.rollout``. It returns every step's state (1e6 steps per
+paper run at the default step, where the record loop keeps one step in 50),
+and each of its threads steps the elements given to it on one ``MjData``;
+driving it one record interval at a time is what ``Batch.step`` does
+without the copies.
 
-Measured on this project's 2-core machine, idle otherwise, 8 SPA points of
-run 1 (different γ), h = 1e-5, native callbacks, wall time of the whole batch:
-
-==========================  ==========  ===========  =======
-                            1 thread    2 threads    ratio
-==========================  ==========  ===========  =======
-threads, Euler, 2 s each    4.76 s      2.92 s       1.63
-threads, RK4, 1 s each      7.92 s      4.45 s       1.78
-``Batch``, Euler, 2 s each  4.18 s      2.39 s       1.75
-==========================  ==========  ===========  =======
-
-``Batch`` there is driven one record interval at a time and only copies the
-state out: no grid-point checks, no record (the Python work that a batch
-with the record loop would add back, about the difference). The threads'
-ratio is below 2 by the Python work between chunks, which holds the GIL
-(largest under Euler, where a chunk of 100 steps is cheapest).
+The Python work of the record loop (reading and checking each grid point,
+sampled-mode controller evaluations) runs while the batch's threads wait:
+it bounds the speed-up below ``workers``. ``spa-mj bench --only threads``
+measures 2 threads against 1 (docs/engines.md).
 """
 
 from __future__ import annotations
@@ -71,6 +60,9 @@ import queue
 import threading
 import time
 from contextlib import contextmanager
+
+import mujoco
+import numpy as np
 
 from .. import EngineError, require_supported
 from .callbacks import callbacks, hold_callbacks
@@ -221,40 +213,178 @@ def _wave(assemblies, members, workers, hold, refused):
     with callbacks(build, router, hold=hold):
         for i, exc in errors:
             yield i, None, exc
-        yield from _threads(built, workers, router)
+        yield from _step_wave(built, workers, router)
 
 
-def _threads(built: dict, workers: int, router: _ThreadLog):
-    """Step the built points on up to ``workers`` threads; yield their outcomes as they end."""
+_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+_LAYOUT = ("nq", "nv", "nu", "na", "nbody", "njnt", "ngeom", "nsite", "ntendon", "nwrap", "nsensor",
+           "nsensordata", "nuserdata", "nmocap", "neq", "nplugin", "nkey")
+
+
+def _layout(m) -> tuple:
+    """What must agree for models to share one ``Batch`` (MjData's sizes)."""
+    return tuple(int(getattr(m, name, 0)) for name in _LAYOUT)
+
+
+class _Lockstep:
+    """The points of one wave, stepped together on a :class:`mujoco.batch.Batch`.
+
+    Every point runs its own record loop (:func:`~.engine.run_point`) in a
+    Python thread of its own, unchanged, except for how it steps: its
+    ``RunState.advance`` (:meth:`advance_for`) saves the point's ``MjData``
+    state (``mjSTATE_INTEGRATION``: time, ``qpos``, ``qvel``, ``act``, the
+    warm start, ``userdata`` with the native callbacks' parameters and
+    scratch, ...) into the point's row of the batch, waits while
+    :meth:`drive` steps every point that asked (one ``Batch.step`` per
+    distinct step count, on the batch's C++ threads, without the GIL), then
+    loads the row back into the ``MjData`` and MuJoCo's warning counters
+    with it. So the Python work of the record loop is the serial run's, on
+    the same ``MjData``; ``Batch.step`` is ``mj_step`` on the same state
+    (MuJoCo documents it bit-identical to a loop over one ``MjData`` per
+    simulation at any thread count). MuJoCo's warning messages, raised on
+    the batch's threads, are given to the points whose counters rose during
+    that call.
+    """
+
+    def __init__(self, points: list, nthread: int, logs: list, router: _ThreadLog):
+        from mujoco.batch import Batch
+
+        self.points, self.logs, self.router = points, logs, router
+        models = [p.m for p in points]
+        self.batch = Batch(models[0], nsim=len(points), nthread=max(1, min(nthread, len(points))))
+        if len(points) > 1:
+            self.batch.set_models(models)
+        self.state, self.warning = self.batch.state, self.batch.warning
+        self.cv = threading.Condition()
+        self.pending: dict[int, int] = {}
+        self.errors: dict[int, str] = {}
+        self.active = set(range(len(points)))
+        self.failure: str | None = None  # the driver stopped: every later step fails with this
+
+    def advance_for(self, sim: int):
+        """The ``advance(nstep)`` of point ``sim``'s run."""
+        m, d = self.points[sim].m, self.points[sim].d
+        row, warning, cv = self.state[sim], self.warning[sim], self.cv
+        counters = list(enumerate(d.warning))
+
+        def advance(nstep: int) -> None:
+            mujoco.mj_getState(m, d, row, _SPEC)
+            with cv:
+                if self.failure is not None:
+                    raise EngineError(self.failure)
+                self.pending[sim] = int(nstep)
+                cv.notify_all()
+                while sim in self.pending and self.failure is None:
+                    cv.wait()
+                error = self.errors.pop(sim, self.failure)
+            if error is not None:  # the simulation kept its state from before the call
+                raise EngineError(f"MuJoCo raised while stepping: {error}")
+            mujoco.mj_setState(m, d, row, _SPEC)
+            if warning.any():
+                for w, stat in counters:
+                    stat.lastinfo, stat.number = int(warning[w, 0]), int(warning[w, 1])
+
+        return advance
+
+    def finished(self, sim: int) -> None:
+        with self.cv:
+            self.active.discard(sim)
+            self.pending.pop(sim, None)
+            self.cv.notify_all()
+
+    def drive(self) -> None:
+        """Step until every point has finished (in the batch's own Python thread)."""
+        from mujoco.batch import SimulationError
+
+        cv = self.cv
+        while True:
+            with cv:
+                while self.active and len(self.pending) < len(self.active):
+                    cv.wait()
+                if not self.active:
+                    return
+                groups: dict[int, list[int]] = {}
+                for sim in sorted(self.pending):
+                    groups.setdefault(self.pending[sim], []).append(sim)
+            for nstep, sims in groups.items():
+                ids = np.asarray(sims, dtype=np.int32)
+                before = self.warning[ids, :, 1].sum(axis=1)
+                seen = len(self.router.unrouted)
+                try:
+                    self.batch.step(ids, nstep=nstep)
+                except SimulationError as exc:
+                    for sim in exc.ids:
+                        self.errors[int(sim)] = self.batch.error(int(sim)) or str(exc)
+                messages = self.router.unrouted[seen:]
+                if messages:
+                    del self.router.unrouted[seen:]
+                    rose = [sims[j] for j in np.flatnonzero(self.warning[ids, :, 1].sum(axis=1) > before)]
+                    for sim in rose:
+                        self.logs[sim].extend(messages)
+                    if not rose:
+                        self.router.unrouted.extend(messages)
+            with cv:
+                for sims in groups.values():
+                    for sim in sims:
+                        self.pending.pop(sim, None)
+                cv.notify_all()
+
+
+def _step_wave(built: dict, workers: int, router: _ThreadLog):
+    """Step the built points together (:class:`_Lockstep`), ``workers`` MuJoCo threads; yield
+    their outcomes as they end. Points whose models cannot share a batch run one by one."""
     if not built:
         return
-    todo: queue.SimpleQueue = queue.SimpleQueue()
-    for i in built:
-        todo.put(i)
+    parts: dict = {}
+    for i, point in built.items():
+        parts.setdefault(_layout(point.m), []).append(i)
+    for members in parts.values():
+        yield from _lockstep(built, members, workers, router)
+
+
+def _lockstep(built: dict, members: list, workers: int, router: _ThreadLog):
+    logs: list[list[str]] = [[] for _ in members]
+    try:
+        lock = _Lockstep([built[i] for i in members], workers, logs, router)
+    except ValueError:  # models MuJoCo will not batch together: one after the other, with mj_step
+        for sim, i in enumerate(members):
+            try:
+                with router.route(logs[sim]):
+                    yield i, run_point(built[i], logs[sim]), None
+            except Exception as exc:
+                yield i, None, exc
+            finally:
+                built[i] = None
+        return
     done: queue.SimpleQueue = queue.SimpleQueue()
     cancel = threading.Event()
 
-    def work():
-        while not cancel.is_set():
-            try:
-                i = todo.get_nowait()
-            except queue.Empty:
-                return
-            log: list[str] = []
-            try:
-                with router.route(log):
-                    done.put((i, run_point(built[i], log, cancel), None))
-            except BaseException as exc:  # reported to the consuming thread
-                done.put((i, None, exc))
-            finally:
-                built[i] = None  # free the model and data
+    def work(sim: int, i: int):
+        try:
+            done.put((i, run_point(built[i], logs[sim], cancel, advance=lock.advance_for(sim)), None))
+        except BaseException as exc:  # reported to the consuming thread
+            done.put((i, None, exc))
+        finally:
+            lock.finished(sim)
+            built[i] = None  # free the model and data
 
-    threads = [threading.Thread(target=work, name=f"spa-mj-batch-{k}", daemon=True)
-               for k in range(min(workers, len(built)))]
+    def drive():
+        try:
+            lock.drive()
+        except BaseException as exc:  # every run waiting now or later fails with it
+            with lock.cv:
+                lock.failure = f"the batch stopped stepping: {type(exc).__name__}: {exc}"
+                lock.pending.clear()
+                lock.cv.notify_all()
+
+    threads = [threading.Thread(target=work, args=(sim, i), name=f"spa-mj-batch-{sim}", daemon=True)
+               for sim, i in enumerate(members)]
+    driver = threading.Thread(target=drive, name="spa-mj-batch-driver", daemon=True)
+    driver.start()
     for t in threads:
         t.start()
     try:
-        for _ in range(len(built)):
+        for _ in members:
             while True:
                 try:
                     item = done.get(timeout=0.25)
@@ -267,6 +397,7 @@ def _threads(built: dict, workers: int, router: _ThreadLog):
         cancel.set()
         for t in threads:
             t.join()
+        driver.join()
 
 
 def run_batch(assemblies, workers: int = 2) -> list:
