@@ -25,6 +25,8 @@ The search (docs/margins.md):
 
 ``margin`` is ``null`` when LO itself fails; ``HI`` with ``all_pass: true``
 when every coarse value passes (the margin is then at least HI).
+``--direction down`` searches the other way: the smallest value, from HI
+down, that still passes (e.g. how much softer the spring may be).
 
 A relative limit ``--limit 10x`` is 10 times the metric of the *reference
 run*: the scenario as given (with ``--set``), its key unchanged, run first.
@@ -95,8 +97,14 @@ def _snap(v: float, q: float | None, lo: float, hi: float) -> float:
 
 
 def search(evaluate, lo: float, hi: float, limit: float, tol: float, coarse: int = DEFAULT_COARSE,
-           snap: float | None = None, evaluate_many=None) -> dict:
+           snap: float | None = None, evaluate_many=None, direction: str = "up") -> dict:
     """The coarse grid, the monotonicity check and the bisection (no I/O of its own).
+
+    ``direction="up"`` (default) looks for the largest passing value,
+    starting from LO; ``"down"`` for the smallest, starting from HI (the
+    same search on the mirrored key ``lo + hi - value``: "LO" and "HI" below
+    then read "HI" and "LO", and ``first_failure`` is the largest failing
+    coarse value).
 
     Parameters
     ----------
@@ -126,6 +134,22 @@ def search(evaluate, lo: float, hi: float, limit: float, tol: float, coarse: int
         ``evaluations`` (every evaluation in order, each with ``value``,
         ``stage``, ``pass``).
     """
+    if direction == "down":
+        def mirror(v):
+            return lo + hi - v
+
+        res = search(lambda v, stage: evaluate(mirror(v), stage), lo, hi, limit, tol, coarse, snap,
+                     evaluate_many and (lambda vs: evaluate_many([mirror(v) for v in vs])))
+        for name in ("margin", "first_failure"):
+            if res[name] is not None:
+                res[name] = mirror(res[name])
+        res["coarse"] = [mirror(v) for v in res["coarse"]]
+        res["bracket"] = None if res["bracket"] is None else [mirror(v) for v in res["bracket"]]
+        for e in res["evaluations"]:
+            e["value"] = mirror(e["value"])
+        return res
+    if direction != "up":
+        raise ValueError(f"direction must be 'up' or 'down', got {direction!r}")
     values = _coarse_values(lo, hi, coarse, snap)
     evs = evaluate_many(values) if evaluate_many else [evaluate(v, "coarse") for v in values]
     evals = []
@@ -255,6 +279,8 @@ def add_arguments(p) -> None:
     p.add_argument("--coarse", default=str(DEFAULT_COARSE),
                    help=f"coarse-grid values including LO and HI, {COARSE_RANGE[0]}..{COARSE_RANGE[1]} "
                         f"(default {DEFAULT_COARSE})")
+    p.add_argument("--direction", choices=("up", "down"), default="up",
+                   help="up: the largest passing value, from LO (default); down: the smallest, from HI")
     p.add_argument("--snap", help="round every value tried to a multiple of this (key units); default "
                    "sim.timestep for sim.control_period / sim.record_dt on MuJoCo")
     p.add_argument("--engine", choices=("analytic", "mujoco"), help="override sim.engine")
@@ -434,12 +460,12 @@ def run(args) -> int:
                 return 1
             limit = o["limit"] * ref["metric"]
         res = search(runner.one, o["lo"], o["hi"], limit, o["tol"], o["coarse"], o["snap"],
-                     evaluate_many=lambda vs: runner.many(vs, o["workers"], executor))
+                     evaluate_many=lambda vs: runner.many(vs, o["workers"], executor), direction=args.direction)
         doc = {"key": args.key, "unit": key_unit(args.key), "metric": args.metric,
                "metric_unit": METRIC_UNITS.get(args.metric, ""), "limit": limit,
                "limit_spec": args.limit.strip(), "reference": reference, "range": [o["lo"], o["hi"]],
                "tolerance": o["tol"], "snap": o["snap"], "scenario": o["base"].source,
-               "engine": o["base"].sim.engine, "controller": o["base"].controller.kind,
+               "engine": o["base"].sim.engine, "controller": o["base"].controller.kind, "direction": args.direction,
                "margin": res["margin"], "all_pass": res["all_pass"], "monotone": res["monotone"],
                "metric_monotone": res["metric_monotone"], "first_failure": res["first_failure"],
                "bracket": res["bracket"], "coarse": res["coarse"], "evaluations": res["evaluations"],
@@ -471,21 +497,23 @@ def _report(doc: dict, out) -> None:
     ref = doc["reference"]
     lim = f"{doc['limit']:.6g}{mu}" + (f" ({doc['limit_spec']} the reference run's {ref['metric']:.6g}{mu})"
                                       if ref else "")
-    _say(f"search     largest {doc['key']} in [{doc['range'][0]:g}, {doc['range'][1]:g}]{u} with "
+    down = doc.get("direction") == "down"
+    start, end = (doc["range"][1], doc["range"][0]) if down else (doc["range"][0], doc["range"][1])
+    _say(f"search     {'smallest' if down else 'largest'} {doc['key']} in [{doc['range'][0]:g}, {doc['range'][1]:g}]{u} with "
          f"{doc['metric']} <= {lim}, tolerance {doc['tolerance']:.3g}{u}")
     _say(f"{'value':>14}  {'stage':<7} {'status':<9} {doc['metric']:>14}  pass")
     for e in doc["evaluations"]:
         m = "n/a" if e["metric"] is None else f"{e['metric']:.6g}"
         _say(f"{e['value']:>14.6g}  {e['stage']:<7} {e['status']:<9} {m:>14}  {'yes' if e['pass'] else 'no'}")
     if not doc["monotone"]:
-        _say(f"NOT MONOTONE on the coarse grid: a value fails at {doc['first_failure']:g}{u} below a passing one; "
+        _say(f"NOT MONOTONE on the coarse grid: a value fails at {doc['first_failure']:g}{u} before a passing one; "
              "the bisection brackets the last passing coarse value")
     if doc["margin"] is None:
-        _say(f"margin     none: {doc['key']} = {doc['range'][0]:g}{u} already fails")
+        _say(f"margin     none: {doc['key']} = {start:g}{u} already fails")
     elif doc["all_pass"]:
-        _say(f"margin     >= {doc['margin']:g}{u} (every coarse value passes)")
+        _say(f"margin     {'<=' if down else '>='} {doc['margin']:g}{u} (every coarse value passes)")
     elif doc["bracket"] is None:
-        _say(f"margin     {doc['margin']:g}{u} (HI passes; not monotone below it)")
+        _say(f"margin     {doc['margin']:g}{u} ({end:g} passes; not monotone before it)")
     else:
         a, b = doc["bracket"]
         _say(f"margin     {a:.6g}{u} (passes; {b:.6g}{u} fails)")

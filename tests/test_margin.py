@@ -315,3 +315,25 @@ def test_without_out_nothing_is_left_behind(tmp_path, capsys, monkeypatch):
     assert main(["margin", "--key", "plant.backlash", "--limit", "0.005", "--range", "0,0.01", "--quiet"]) == 0
     assert list(tmp_path.iterdir()) == []
     assert math.isfinite(0.0)
+
+
+def test_direction_down_finds_the_smallest_passing_value():
+    ev, calls = _fake(lambda v: ("ok", 0.0 if v >= 0.37 else 1.0))
+    res = margin.search(ev, 0.0, 1.0, limit=0.5, tol=1e-3, coarse=5, direction="down")
+    a, b = res["bracket"]
+    assert b < 0.37 <= a and a - b <= 1e-3 and res["margin"] == a and res["monotone"]
+    assert res["coarse"] == pytest.approx([1.0, 0.75, 0.5, 0.25, 0.0])
+    assert [e["value"] for e in res["evaluations"]] == [v for v, _ in calls]
+    assert res["first_failure"] == pytest.approx(0.25)
+    ev, _ = _fake(lambda v: ("ok", 0.0))
+    assert margin.search(ev, 2.0, 3.0, 1.0, 0.01, 5, direction="down")["margin"] == 2.0
+
+
+def test_direction_down_on_the_command_line(capsys, monkeypatch):
+    _fake_execute(monkeypatch, lambda v: abs(v - 8.45) / 8.45)  # relative stiffness error as the metric
+    code = main(["margin", "--key", "plant.k", "--limit", "0.2", "--range", "1,8.45", "--direction", "down",
+                 "--set", "nominal.k=8.45", "--json", "--quiet"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 0 and doc["direction"] == "down"
+    a, b = doc["bracket"]
+    assert b < 0.8 * 8.45 <= a and a - b <= doc["tolerance"]
