@@ -49,6 +49,7 @@ import secrets
 import shutil
 import tempfile
 import threading
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path, PurePosixPath
@@ -247,8 +248,10 @@ def open_dask(workers: int, scheduler: str | None):
         except (OSError, TimeoutError) as exc:
             raise ExecutorError(f"cannot reach the dask scheduler at {address} "
                                 f"(within {DASK_CONNECT_TIMEOUT}): {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    with warnings.catch_warnings():  # its status page moving off a busy port 8787 is no news to the user
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.ERROR)
     try:
         return Client(cluster, set_as_default=False), cluster
     except BaseException:
