@@ -424,8 +424,9 @@ class atomic_folder(_Claimed):
 class study_folder(_Claimed):
     """Context manager for a study folder written in place (``spa-mj sweep``).
 
-    ``target`` (created) holds ``summary.json``, ``summary.csv`` and ``runs/``,
-    one :class:`atomic_folder` output per point. It is claimed for the whole
+    ``target`` (created) holds ``summary.json``, ``summary.csv``, the study
+    figures ``study_<metric>.png`` and ``runs/``, one :class:`atomic_folder`
+    output per point. It is claimed for the whole
     study, must be absent, empty or an earlier study, and gets a manifest of
     kind ``sweep`` at once, so that an interrupted study is recognised and
     resumed. Yields ``target`` (resolved).
@@ -449,8 +450,7 @@ class study_folder(_Claimed):
                 t.mkdir()
                 self.made.append(t)
             (t / "runs").mkdir(exist_ok=True)
-            present = [f for f in _STUDY_FILES[self.kind] if (t / f).is_file()]
-            _write_manifest(t, self.kind, present)
+            _write_manifest(t, self.kind, _study_files(t, self.kind))
             for folder in (t, t / "runs"):
                 clean_stale_in(folder)
         except OSError as exc:
@@ -462,7 +462,7 @@ class study_folder(_Claimed):
         try:
             t = self.target
             self.made = []
-            _write_manifest(t, self.kind, [f for f in _STUDY_FILES[self.kind] if (t / f).is_file()])
+            _write_manifest(t, self.kind, _study_files(t, self.kind))
         except OSError:
             if exc_type is None:
                 raise
@@ -471,9 +471,10 @@ class study_folder(_Claimed):
         return False
 
 
-def _study_files(t: Path) -> list[str]:
-    """The files of a study folder the tool wrote: the summaries and the study figures."""
-    out = [f for f in _SWEEP_FILES if (t / f).is_file()]
+def _study_files(t: Path, kind: str) -> list[str]:
+    """The files of a study folder the tool wrote: its kind's files (the summaries)
+    and the study figures ``study_<metric>.png``."""
+    out = [f for f in _STUDY_FILES[kind] if (t / f).is_file()]
     for entry in os.scandir(t):
         name = entry.name
         if name.startswith(_STUDY_FIGURE[0]) and name.endswith(_STUDY_FIGURE[1]) and entry.is_file(follow_symlinks=False):

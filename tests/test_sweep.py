@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from spa_mj import cli
@@ -273,3 +275,181 @@ def test_a_sweep_killed_mid_study_resumes_and_cleans_up(tmp_path):
     left = [q.name for d in (tmp_path, out, out / "runs") for q in d.iterdir() if q.name.startswith(".")]
     assert left == []
     assert sorted(q.name for q in (out / "runs").iterdir()) == sorted(r["folder"][5:] for r in rows)
+
+
+# ------------------------------------------------------------ distributions
+
+TINY = '[set]\n"sim.t_final" = 0.2\n"sim.t_steady" = 0.1\n'
+
+
+def test_random_distributions_are_seeded_and_drawn_key_after_key(tmp_path):
+    """uniform [lo, hi], normal {mean, std}, loguniform {low, high}: n values per key from
+    numpy.random.default_rng(seed), in the order the keys are written."""
+    body = TINY + ('[random]\nn = 4\nseed = 11\n"plant.k" = [7.0, 10.0]\n"plant.Jl" = {mean = 0.3575, std = 0.01}\n'
+                    '"plant.backlash" = {low = 1e-4, high = 1e-2}\n')
+    f = _write(tmp_path, body)
+    pts = load_sweep(f)
+    rng = np.random.default_rng(11)
+    k, jl = rng.uniform(7.0, 10.0, 4), rng.normal(0.3575, 0.01, 4)
+    b = np.exp(rng.uniform(np.log(1e-4), np.log(1e-2), 4))
+    assert [p for p, _ in pts] == [{"plant.k": k[i], "plant.Jl": jl[i], "plant.backlash": pytest.approx(b[i], rel=1e-15)}
+                                   for i in range(4)]
+    assert all(sc.plant.Jl == p["plant.Jl"] and sc.plant.backlash == p["plant.backlash"] for p, sc in pts)
+    assert [p for p, _ in load_sweep(f)] == [p for p, _ in pts]
+
+
+def test_distribution_samples_have_their_moments():
+    """4000 draws: the normal's mean and std, the loguniform's log-uniform spread, inside bounds."""
+    from spa_mj.design import random_points
+
+    n = 4000
+    pts, design = random_points(Path("x.toml"), {"n": n, "seed": 5, "a": {"mean": 2.0, "std": 0.5},
+                                                 "b": {"low": 1e-3, "high": 1e1}, "c": [1.0, 3.0]})
+    a = np.array([p["a"] for p in pts])
+    lb = np.log10([p["b"] for p in pts])
+    c = np.array([p["c"] for p in pts])
+    se = 0.5 / np.sqrt(n)
+    assert abs(a.mean() - 2.0) < 5 * se and abs(a.std() - 0.5) < 0.05
+    assert lb.min() >= -3.0 and lb.max() <= 1.0 and abs(lb.mean() - (-1.0)) < 5 * 4 / np.sqrt(12 * n)
+    assert np.histogram(lb, bins=4, range=(-3, 1))[0].min() > 0.2 * n  # each decade pair about a quarter
+    assert c.min() >= 1.0 and c.max() <= 3.0 and abs(c.mean() - 2.0) < 5 * (2 / np.sqrt(12 * n))
+    assert design["distributions"]["b"] == {"dist": "loguniform", "low": 1e-3, "high": 10.0}
+
+
+@pytest.mark.parametrize("spec,word", [
+    ("{mean = 1.0}", "(normal) or {low = .., high = ..} (loguniform), got a table with mean"),
+    ("{mean = 8.0, std = -1.0}", "std >= 0"),
+    ("{mean = 8.0, std = inf}", "std >= 0"),
+    ("{mean = 8.0, std = true}", "std >= 0"),
+    ("{low = 0.0, high = 1.0}", "0 < low <= high"),
+    ("{low = 2.0, high = 1.0}", "0 < low <= high"),
+    ("{low = 1.0, high = nan}", "0 < low <= high"),
+    ("{lo = 1.0, hi = 2.0}", "got a table with hi, lo"),
+    ("{}", "no keys"),
+    ('"8.0"', "[lo, hi] (uniform)"),
+    ("[1.0, 2.0, 3.0]", "[lo, hi], finite"),
+    ("{mean = -5.0, std = 0.1}", "point 0"),  # drawn values the key refuses
+])
+def test_bad_distribution_exits_2(tmp_path, capsys, spec, word):
+    f = _write(tmp_path, TINY + f'[random]\nn = 3\n"plant.k" = {spec}\n')
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(f), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and word in err[0] and "plant.k" in err[0] and len(err[0]) < 400, err
+    assert not out.exists()
+
+
+# ------------------------------------------------------------ summary.json
+
+
+def test_summary_holds_points_and_their_statistics(tmp_path):
+    f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [7.0, 8.0, 9.0]\n"disturbance.kind" = ["none", "sine"]\n')
+    rows = run_sweep(f, tmp_path / "out", executor="serial", **QUIET)
+    doc = _json(tmp_path / "out" / "summary.json")
+    assert set(doc) == {"points", "stats"} and doc["points"] == rows
+    st = doc["stats"]
+    rms = np.array([r["rms_error_ss"] for r in rows])
+    assert (st["points"], st["ok"], st["failure_rate"], st["divergence_rate"]) == (6, 6, 0.0, 0.0)
+    s = st["rms_error_ss"]
+    assert s["n"] == 6 and s["mean"] == pytest.approx(rms.mean(), rel=1e-14) and s["max"] == rms.max()
+    assert s["median"] == pytest.approx(np.median(rms), rel=1e-14) and s["cvar95"] == rms.max()
+    assert s["p95"] == pytest.approx(np.percentile(rms, 95), rel=1e-14)
+    sine = [r["iae"] for r in rows if r["disturbance.kind"] == "sine"]
+    assert st["marginals"]["disturbance.kind"]['"sine"']["iae"]["mean"] == pytest.approx(np.mean(sine), rel=1e-14)
+    assert list(st["marginals"]["plant.k"]) == ["7.0", "8.0", "9.0"]
+    g = _write(tmp_path, TINY + '[random]\nn = 3\nseed = 2\n"plant.k" = {low = 7.0, high = 9.0}\n', "r.toml")
+    rows = run_sweep(g, tmp_path / "rnd", executor="serial", **QUIET)
+    doc = _json(tmp_path / "rnd" / "summary.json")
+    assert "marginals" not in doc["stats"] and doc["stats"]["iae"]["n"] == 3
+    lines = (tmp_path / "rnd" / "summary.csv").read_text(encoding="utf-8").splitlines()
+    assert lines[0].split(",")[:2] == ["index", "plant.k"]
+    assert [float(line.split(",")[1]) for line in lines[1:]] == [r["plant.k"] for r in rows]
+    assert all(7.0 <= r["plant.k"] <= 9.0 for r in rows)
+
+
+def test_plots_write_the_study_figures_into_the_manifest(tmp_path):
+    pytest.importorskip("spa_mj.studyplots")
+    f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [8.0, 9.0]\n')
+    out = tmp_path / "out"
+    run_sweep(f, out, executor="serial", plots=True, **QUIET)
+    assert (out / "study_rms_error_ss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "study_rms_error_ss.png" in _json(out / "manifest.json")["files"]
+    again = run_sweep(f, out, executor="serial", plots=True, **QUIET)  # an earlier study, figures and all
+    assert all(r["resumed"] for r in again)
+    assert not [q.name for q in out.iterdir() if q.name.startswith(".")]
+
+
+# ------------------------------------------------------------ resume, stale temporaries, lock, child process
+
+
+def test_stale_temporaries_of_a_killed_run_are_removed_at_the_next_start(tmp_path):
+    f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [8.0, 9.0]\n')
+    out = tmp_path / "out"
+    rows = run_sweep(f, out, executor="serial", **QUIET)
+    pid = rows[0]["folder"][5:]
+    stale = out / "runs" / f".{pid}.spa-mj-tmp-k1ll3d"  # what atomic_folder leaves when killed by -9
+    stale.mkdir()
+    (stale / "trajectory.npz").write_bytes(b"half")
+    stale_old = out / "runs" / f".{rows[1]['folder'][5:]}.spa-mj-old-123-abcd"
+    stale_old.mkdir()
+    (out / ".summary.json.spa-mj-tmp-x1y2").write_text("{", encoding="utf-8")
+    again = run_sweep(f, out, executor="serial", **QUIET)
+    assert all(r["resumed"] for r in again)
+    assert [q.name for d in (tmp_path, out, out / "runs") for q in d.iterdir() if q.name.startswith(".")] == []
+
+
+def test_a_second_sweep_into_the_same_study_at_once_is_refused(tmp_path):
+    """Two processes: while one sweep runs, a second into the same folder exits 2 at
+    once with one line; the first, stopped by SIGTERM, leaves no temporaries."""
+    import subprocess
+    import sys
+    import time
+
+    f = _write(tmp_path, '[set]\n"sim.t_final" = 5.0\n"sim.t_steady" = 1.0\n[grid]\n"plant.k" = [7.0, 8.0]\n')
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "MPLBACKEND": "Agg"}
+    cmd = [sys.executable, "-m", "spa_mj.cli", "sweep", str(f), "--executor", "serial", "--out", str(out), "--quiet"]
+    first = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "manifest.json").is_file():  # written once the study is claimed
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
+        second = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, timeout=60)
+        assert first.poll() is None  # the first was still running: the refusal was the lock
+        err = second.stderr.decode().strip().splitlines()
+        assert second.returncode == 2 and err == [f"spa-mj: error: {out} is being written by another spa-mj process"]
+        first.terminate()
+        assert first.wait(timeout=60) == 128 + 15
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert [q.name for d in (tmp_path, out, out / "runs") for q in d.iterdir() if q.name.startswith(".")] == []
+
+
+def test_process_executor_with_one_worker_runs_points_in_a_child(tmp_path, monkeypatch):
+    """--executor process --workers 1: the point's run happens in another process
+    (its pid recorded by a wrapped engine); --executor serial runs it here."""
+    import multiprocessing
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the pid-recording wrapper reaches the worker only by fork")
+    import spa_mj.engines as engines
+
+    real = engines.simulate
+    log = tmp_path / "pids.txt"
+
+    def recording(assembly):
+        with open(log, "a", encoding="utf-8") as fh:
+            fh.write(f"{os.getpid()}\n")
+        return real(assembly)
+
+    monkeypatch.setattr(engines, "simulate", recording)
+    f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [8.0, 9.0]\n')
+    run_sweep(f, tmp_path / "p", workers=1, executor="process", **QUIET)
+    pids = {int(x) for x in log.read_text(encoding="utf-8").split()}
+    assert len(pids) == 1 and os.getpid() not in pids
+    log.unlink()
+    run_sweep(f, tmp_path / "s", executor="serial", **QUIET)
+    assert {int(x) for x in log.read_text(encoding="utf-8").split()} == {os.getpid()}
