@@ -15,9 +15,10 @@ import numpy as np
 from .controllers import CONTROLLERS, Controller
 from .plant import Plant
 from .scenario import Scenario, SimConfig
+from .sensors import Sensor, make_sensor
 from .signals import DISTURBANCES, Disturbance, SineReference
 
-__all__ = ["Assembly", "assemble", "make_reference", "make_disturbance", "make_controller"]
+__all__ = ["Assembly", "assemble", "make_reference", "make_disturbance", "make_controller", "make_sensor"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,10 @@ class Assembly:
     controller : Controller
     x0 : ndarray, shape (4,)
         Initial state, rad and rad/s.
+    sensor : Sensor
+        What the controller measures (``[sensor]``; an ideal one by default):
+        the engines evaluate ``controller`` on ``sensor``'s measurement of the
+        true state (docs/drive.md).
     """
 
     scenario: Scenario
@@ -45,6 +50,7 @@ class Assembly:
     disturbance: Disturbance
     controller: Controller
     x0: np.ndarray
+    sensor: Sensor = Sensor()
 
 
 def make_reference(sc: Scenario) -> SineReference:
@@ -92,4 +98,5 @@ def assemble(sc: Scenario) -> Assembly:
         disturbance=make_disturbance(sc),
         controller=make_controller(sc, ref),
         x0=np.asarray(sc.sim.x0, dtype=float),
+        sensor=make_sensor(sc.sensor, sc.sim),
     )

@@ -45,6 +45,16 @@ def compute_metrics(record, t_steady: float) -> dict:
         None), ``diverged_reason``. For a diverged run (or an empty tape) the
         metrics that need the whole run are None, and a window without grid
         points gives None for the two steady-state metrics.
+
+        The drive (docs/drive.md): ``max_abs_u`` and ``control_energy`` are of
+        the *applied* torque (what the motor delivered, at most
+        ``plant.torque_limit``); ``max_abs_u_cmd`` (N m) is the largest
+        commanded ``|u|`` on the grid; ``saturated_fraction`` is the share of
+        the kept grid points at which the motor is at its limit,
+        ``|u_cmd| >= torque_limit`` (0 without a limit; over the kept points
+        of a diverged run too, None for an empty tape); ``lost_track``
+        (``|e| > sim.max_tracking_error`` at a grid time ``t >= t_steady``) and
+        ``lost_track_at`` (s, the first such time, or None).
     """
     t = np.asarray(record.t, dtype=float)
     e = np.asarray(record.e, dtype=float)
@@ -67,6 +77,22 @@ def compute_metrics(record, t_steady: float) -> dict:
         out["final_adaptive"] = _finite(last[0])
     else:
         out["final_adaptive"] = [_finite(v) for v in last]
+    uc = np.asarray(record.commanded, dtype=float)
+    out["max_abs_u_cmd"] = None
+    if not record.diverged and uc.size:
+        with np.errstate(over="ignore", invalid="ignore"):
+            out["max_abs_u_cmd"] = _finite(np.max(np.abs(uc)))
+    limit = float(getattr(record, "torque_limit", 0.0))
+    if uc.size == 0:
+        out["saturated_fraction"] = None
+    elif limit > 0.0:
+        with np.errstate(invalid="ignore"):
+            out["saturated_fraction"] = float(np.count_nonzero(np.abs(uc) >= limit)) / uc.size
+    else:
+        out["saturated_fraction"] = 0.0
+    lost_at = getattr(record, "lost_track_at", None)
+    out["lost_track"] = lost_at is not None
+    out["lost_track_at"] = None if lost_at is None else _finite(lost_at)
     out["diverged"] = bool(record.diverged)
     out["diverged_at"] = None if record.diverged_at is None else _finite(record.diverged_at)
     out["diverged_reason"] = record.reason

@@ -84,17 +84,40 @@ class Plant:
         Total dead-zone width of the spring deflection, rad (0: none).
     drive_friction, load_friction : float
         Coulomb friction torque on the drive and load shafts, N m (0: none).
+    torque_limit : float
+        The motor's torque limit, N m (0: unlimited): the drive applies
+        ``clip(u, -torque_limit, torque_limit)`` of the commanded ``u``
+        (:meth:`saturate`; docs/drive.md).
     """
 
     params: CMDParams = PAPER
     backlash: float = 0.0
     drive_friction: float = 0.0
     load_friction: float = 0.0
+    torque_limit: float = 0.0
 
     @property
     def has_friction(self) -> bool:
         """True when either shaft has Coulomb friction."""
         return self.drive_friction > 0.0 or self.load_friction > 0.0
+
+    @property
+    def has_torque_limit(self) -> bool:
+        """True when the motor saturates (``torque_limit > 0``)."""
+        return self.torque_limit > 0.0
+
+    def saturate(self, u: float) -> float:
+        """The torque the motor applies for the commanded ``u`` (N m): ``u`` clipped to the limit.
+
+        A NaN stays NaN (a divergence is reported, never hidden by the clip).
+        """
+        lim = self.torque_limit
+        if lim > 0.0:
+            if u > lim:
+                return lim
+            if u < -lim:
+                return -lim
+        return u
 
 
 def deadzone(z: float, backlash: float) -> float:

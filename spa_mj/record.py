@@ -31,7 +31,8 @@ class Record:
     z : ndarray (N, n_z)
         Controller state.
     u : ndarray (N,)
-        Applied torque, N m (the held value in sampled mode).
+        Applied torque, N m: what the motor delivered, the commanded torque
+        clipped to ``torque_limit`` (the held value in sampled mode).
     xd : ndarray (N, 5)
         ``xd .. xd''''``.
     e : ndarray (N,)
@@ -64,6 +65,22 @@ class Record:
         integrator used (MuJoCo: every integrator stage; analytic: every
         accepted solver step), N m. ``max_abs_u`` is the record grid's; this
         one sees what the grid misses (None when not measured).
+    u_cmd : ndarray (N,) or None
+        Commanded torque, N m: what the controller asked for (equal to ``u``
+        without a torque limit; None: the same as ``u``).
+    x_measured : ndarray (N, 4) or None
+        The state the controller measured (docs/drive.md): encoder, noise,
+        delay and differenced velocities of ``[sensor]``; in sampled mode the
+        measurement of the sample in effect at the grid time. None: the
+        controller saw ``x`` itself.
+    torque_limit : float
+        The motor's torque limit, N m (0: unlimited).
+    peak_abs_u_cmd : float or None
+        As ``peak_abs_u``, of the commanded torque, N m; ``peak_abs_u`` is the
+        applied peak ``min(peak_abs_u_cmd, torque_limit)``.
+    lost_track_at : float or None
+        The first grid time ``t >= sim.t_steady`` at which ``|e|`` exceeded
+        ``sim.max_tracking_error``, s (None: kept track, or not checked).
     extra : dict
         Engine-specific facts. MuJoCo: ``model_xml`` (the compiled model),
         ``mujoco_warnings`` (warning counters), ``mujoco_log`` (the text MuJoCo
@@ -91,6 +108,26 @@ class Record:
     setup_time_s: float = 0.0
     peak_abs_u: float | None = None
     extra: dict = field(default_factory=dict)
+    u_cmd: np.ndarray | None = None
+    x_measured: np.ndarray | None = None
+    torque_limit: float = 0.0
+    peak_abs_u_cmd: float | None = None
+    lost_track_at: float | None = None
+
+    @property
+    def commanded(self) -> np.ndarray:
+        """The commanded torque on the grid, N m (``u_cmd``, or ``u`` when it is None)."""
+        return self.u if self.u_cmd is None else self.u_cmd
+
+    @property
+    def measured(self) -> np.ndarray:
+        """The measured state on the grid (``x_measured``, or ``x`` when it is None)."""
+        return self.x if self.x_measured is None else self.x_measured
+
+    @property
+    def lost_track(self) -> bool:
+        """True when the run lost track (``lost_track_at`` is set)."""
+        return self.lost_track_at is not None
 
 
 def record_grid(t_final: float, record_dt: float) -> np.ndarray:
@@ -115,7 +152,8 @@ def make_record(assembly, engine: str, t, X, Z, u=None, **status) -> Record:
         The applied torque; computed as ``controller.u(t, x, z)`` when omitted
         (continuous control), given by the engine in sampled mode.
     **status
-        ``diverged``, ``diverged_at``, ``reason``, ``steps``, ``wall_time_s``, ``extra``.
+        ``diverged``, ``diverged_at``, ``reason``, ``steps``, ``wall_time_s``,
+        ``extra``, ``u_cmd``, ``x_measured``, ``torque_limit``, ``peak_abs_u_cmd``.
     """
     ctrl = assembly.controller
     t = np.asarray(t, dtype=float)

@@ -52,8 +52,11 @@ def metrics_document(record, scenario, extra_metrics: dict | None = None) -> dic
     """
     doc = compute_metrics(record, scenario.sim.t_steady)
     peak = record.peak_abs_u
+    peak_cmd = getattr(record, "peak_abs_u_cmd", None)
     doc.update(
         peak_abs_u=None if peak is None or not math.isfinite(peak) else float(peak),
+        peak_abs_u_cmd=None if peak_cmd is None or not math.isfinite(peak_cmd) else float(peak_cmd),
+        torque_limit=float(getattr(record, "torque_limit", 0.0)) or None,
         engine=record.engine,
         controller=record.controller,
         wall_time_s=float(record.wall_time_s),
@@ -73,7 +76,9 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     """Write one run's results INTO ``folder`` (created if missing; normally the
     folder an :class:`atomic_folder` yields).
 
-    Files: ``metrics.json``, ``trajectory.npz``, ``scenario.toml``; ``model.xml``
+    Files: ``metrics.json``, ``trajectory.npz`` (``u`` the applied torque,
+    ``u_cmd`` the commanded one, ``x`` the true state, ``x_measured`` what the
+    controller measured), ``scenario.toml``; ``model.xml``
     for MuJoCo runs; ``MUJOCO_LOG.TXT`` when MuJoCo wrote warnings; the
     figures unless ``plots`` is False.
 
@@ -90,7 +95,8 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     (folder / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     with open(folder / "trajectory.npz", "wb") as fh:
         np.savez(fh, t=record.t, x=record.x, xd=record.xd, u=record.u, s=record.s,
-                 e=record.e, adaptive=record.adaptive, hh=record.hh)
+                 e=record.e, adaptive=record.adaptive, hh=record.hh,
+                 u_cmd=record.commanded, x_measured=record.measured)
     (folder / "scenario.toml").write_text(to_toml(scenario), encoding="utf-8")
     if record.extra.get("model_xml"):
         (folder / "model.xml").write_text(record.extra["model_xml"], encoding="utf-8")

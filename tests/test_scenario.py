@@ -106,6 +106,16 @@ def random_raw(rng) -> dict:
             raw[sec]["frequency"] = float(rng.uniform(0, 50.0))
     if "dt" in raw["disturbance"]:
         raw["disturbance"]["dt"] = float(rng.uniform(1e-3, 1.0))
+    if raw["controller"].get("estimator") == "observer":
+        # an observer on a random nominal model with random poles or noise intensities need not
+        # exist (its own rules: tests/test_observer.py); the keys are still drawn and round-trip
+        raw["controller"]["estimator"] = "state"
+    sensor = raw["sensor"]
+    if sim.get("control_mode") != "sampled":  # delay and differenced velocities need sampled control
+        sensor.pop("delay", None)
+        sensor.pop("velocity", None)
+    if sensor.get("velocity") == "difference" and isinstance(sensor.get("noise_std"), list):
+        sensor["noise_std"][1] = sensor["noise_std"][3] = 0.0
     return raw
 
 

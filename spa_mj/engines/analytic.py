@@ -65,6 +65,11 @@ class _Failure(Exception):
 class _Rhs:
     """``f(t, y)`` of the closed loop, ``y = [x (4), z (n_z)]``.
 
+    The controller is evaluated on the measured state ``sensor.measure(t, x)``
+    (the true ``x`` for an ideal sensor) and the plant receives its torque
+    through ``plant.saturate`` (the torque limit); ``u`` below is the
+    commanded torque.
+
     Raises :class:`_Stop` when the result is not finite or the controller or
     the dynamics fail on a floating-point error (or on a state that already
     fails the divergence check); any other exception propagates. ``t`` is
@@ -78,6 +83,10 @@ class _Rhs:
         self.params = assembly.plant.params
         self.backlash = assembly.plant.backlash
         self.evaluate = assembly.controller.evaluate
+        self.saturate = assembly.plant.saturate
+        sensor = getattr(assembly, "sensor", None)
+        self.measure = None if sensor is None or sensor.ideal else sensor.measure
+        self.noise_row = None  # the sensor's noise row of the segment being integrated
         self.split = assembly.disturbance.split
         self.bound = float(assembly.sim.divergence_bound)
         self.out = np.empty(4 + assembly.controller.n_z)
@@ -91,11 +100,12 @@ class _Rhs:
         out = self.out
         try:
             x = y[:4]
-            u, zdot = self.evaluate(t, x, y[4:])
+            xm = x if self.measure is None else self.measure(t, x, self.noise_row)
+            u, zdot = self.evaluate(t, xm, y[4:])
             self.y[:] = y
             self.u = u
             d_drive, d_load = self.split(t)
-            out[:4] = _plant.dynamics(self.params, x, u, d_drive, d_load, self.backlash)
+            out[:4] = _plant.dynamics(self.params, x, self.saturate(u), d_drive, d_load, self.backlash)
             out[4:] = zdot
         except Exception as exc:
             why = exception_problem(exc, y[:4], y[4:], self.bound)
@@ -147,7 +157,9 @@ class _Run:
             self.reused += 1
         else:
             try:
-                u = self.u(t, y[:4], y[4:])
+                x = y[:4]
+                xm = x if rhs.measure is None else rhs.measure(t, x, rhs.noise_row)
+                u = self.u(t, xm, y[4:])
             except FP_ERRORS:
                 return
         u = abs(float(u))
@@ -294,7 +306,17 @@ def simulate(assembly) -> Record:
     tape = Tape(grid, ctrl.n_z, sim.divergence_bound)
     run = _Run(assembly, tape)
     y = np.concatenate([np.asarray(assembly.x0, dtype=float), np.asarray(ctrl.initial_state(), dtype=float)])
-    cuts = [0.0] + [b for b in assembly.disturbance.breakpoints if 0.0 < b < sim.t_final] + [sim.t_final]
+    breaks = list(assembly.disturbance.breakpoints)
+    sensor = getattr(assembly, "sensor", None)
+    noisy = sensor is not None and sensor.noisy
+    if noisy:  # the held measurement noise jumps at every noise interval: integrate one interval at a time
+        P = sensor.period
+        breaks += [k * P for k in range(1, int(math.floor(sim.t_final / P + 1e-7)) + 1)]
+    cuts = [0.0]
+    for b in sorted(b for b in breaks if 0.0 < b < sim.t_final):
+        if b - cuts[-1] > 1e-9 * sim.t_final and sim.t_final - b > 1e-9 * sim.t_final:
+            cuts.append(b)
+    cuts.append(sim.t_final)
     wall0 = time.perf_counter()
     setup = wall0 - setup0
     why = state_problem(y[:4], y[4:], tape.bound)
@@ -303,6 +325,8 @@ def simulate(assembly) -> Record:
     else:
         with np.errstate(**FP_RAISE):
             for k in range(len(cuts) - 1):
+                if noisy:
+                    run.rhs.noise_row = sensor.index(cuts[k])
                 y = run.segment(cuts[k], cuts[k + 1], y, k == len(cuts) - 2)
                 if y is None or tape.stopped_at is not None:
                     break

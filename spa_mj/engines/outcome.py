@@ -25,7 +25,8 @@ import numpy as np
 
 from ..record import Record, make_record
 
-__all__ = ["FP_ERRORS", "FP_RAISE", "state_problem", "exception_problem", "Tape", "finish", "violations"]
+__all__ = ["FP_ERRORS", "FP_RAISE", "state_problem", "exception_problem", "Tape", "finish", "violations",
+           "lost_track_at"]
 
 #: Exceptions that mean "the numbers overflowed", not "the code is wrong".
 FP_ERRORS = (FloatingPointError, OverflowError, ZeroDivisionError)
@@ -104,8 +105,13 @@ class Tape:
     bound : float
         ``sim.divergence_bound``.
     with_u : bool
-        The engine records the applied torque itself (sampled mode); otherwise
-        :func:`finish` computes it as ``controller.u(t, x, z)``.
+        The engine records the commanded torque itself (sampled mode: the held
+        value); otherwise :func:`finish` computes it as
+        ``controller.u(t, sensor.measure(t, x), z)``.
+    with_measured : bool
+        The engine records the measured state the controller used (sampled
+        mode with a sensor that has memory: delay, differenced velocities);
+        otherwise :func:`finish` computes it as ``sensor.measure(t, x)``.
 
     Attributes
     ----------
@@ -118,12 +124,13 @@ class Tape:
         The engine's work count (rhs evaluations or ``mj_step`` calls).
     """
 
-    def __init__(self, t, n_z: int, bound: float, with_u: bool = False):
+    def __init__(self, t, n_z: int, bound: float, with_u: bool = False, with_measured: bool = False):
         self.t = np.asarray(t, dtype=float)
         N = self.t.size
         self.X = np.empty((N, 4))
         self.Z = np.empty((N, int(n_z)))
         self.U = np.empty(N) if with_u else None
+        self.XM = np.empty((N, 4)) if with_measured else None
         self.bound = float(bound)
         self.n = 0
         self.stopped_at: float | None = None
@@ -145,12 +152,13 @@ class Tape:
         if self.stopped_at is None:
             self.stopped_at, self.reason = float(t), reason
 
-    def keep(self, x, z, u: float | None = None, problem: str | None = None) -> bool:
+    def keep(self, x, z, u: float | None = None, problem: str | None = None, xm=None) -> bool:
         """Check the next grid point and keep it, or stop the run there.
 
-        ``problem`` is an engine-specific reason found at this point (e.g. a
-        MuJoCo warning), applied after the shared checks. Returns True when
-        the point was kept.
+        ``u`` is the commanded torque (when the tape records it), ``xm`` the
+        measured state (when the tape records it). ``problem`` is an
+        engine-specific reason found at this point (e.g. a MuJoCo warning),
+        applied after the shared checks. Returns True when the point was kept.
         """
         why = state_problem(x, z, self.bound)
         if why is None and u is not None and not math.isfinite(u):
@@ -165,6 +173,8 @@ class Tape:
         self.Z[i] = z
         if self.U is not None:
             self.U[i] = u
+        if self.XM is not None:
+            self.XM[i] = x if xm is None else xm
         self.n = i + 1
         return True
 
@@ -204,8 +214,19 @@ def violations(record: Record, sim) -> list[str]:
     return out
 
 
+def _measured(sensor, t, X) -> np.ndarray:
+    """``sensor.measure`` on the kept rows (``X`` itself for an ideal sensor)."""
+    if sensor is None or sensor.ideal:
+        return X
+    XM = np.empty_like(X)
+    for i in range(t.size):
+        XM[i] = sensor.measure(t[i], X[i])
+    return XM
+
+
 def _torques(ctrl, t, X, Z) -> tuple[np.ndarray, int | None, str | None]:
-    """``controller.u`` on the kept rows; the first row where it is not finite, and why."""
+    """``controller.u`` on the kept rows (``X``: what the controller measured);
+    the first row where it is not finite, and why."""
     n = t.size
     U = np.empty(n)
     with np.errstate(**FP_RAISE):
@@ -219,38 +240,73 @@ def _torques(ctrl, t, X, Z) -> tuple[np.ndarray, int | None, str | None]:
     return U, None, None
 
 
+def lost_track_at(t, e, t_steady: float, max_error: float) -> float | None:
+    """The first grid time ``t_i >= t_steady`` with ``|e_i| > max_error`` (s), or None.
+
+    ``max_error = 0`` (``sim.max_tracking_error`` unset) checks nothing. A
+    non-finite ``e`` counts as lost.
+    """
+    if not max_error > 0.0 or len(t) == 0:
+        return None
+    t = np.asarray(t, dtype=float)
+    e = np.asarray(e, dtype=float)
+    window = t >= t_steady - 1e-12
+    with np.errstate(invalid="ignore"):
+        bad = window & ~(np.abs(e) <= max_error)
+    if not bad.any():
+        return None
+    return float(t[int(np.argmax(bad))])
+
+
 def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | None = None,
            setup_time_s: float = 0.0, peak_abs_u: float | None = None) -> Record:
     """The :class:`~spa_mj.record.Record` of a run under the outcome contract.
 
-    Computes the torque on the kept rows when the engine did not record it
-    (``controller.u``, the torque the engine applied there in continuous
-    mode), drops the rows from the first non-finite torque on, and sets
-    ``diverged``, ``diverged_at`` (the earliest failure) and ``reason``.
-    ``wall_time_s`` is the integration loop's, ``setup_time_s`` the work
-    before it, s. ``peak_abs_u`` is the engine's own peak ``|u|`` over the
-    evaluations its integrator used, N m (see :class:`~spa_mj.record.Record`);
-    the kept grid torques are folded in, so that ``peak_abs_u >= max_abs_u``.
-    None (not measured) stays None.
+    Computes the commanded torque on the kept rows when the engine did not
+    record it (``controller.u(t, x_measured, z)``, the torque the controller
+    commanded there in continuous mode, ``x_measured = sensor.measure(t, x)``),
+    drops the rows from the first non-finite torque on, and sets
+    ``diverged``, ``diverged_at`` (the earliest failure) and ``reason``. The
+    applied torque is the commanded one through ``plant.saturate``
+    (``torque_limit``). ``wall_time_s`` is the integration loop's,
+    ``setup_time_s`` the work before it, s. ``peak_abs_u`` is the engine's own
+    peak of the *commanded* ``|u|`` over the evaluations its integrator used,
+    N m; the kept grid torques are folded in, and the record holds it as
+    ``peak_abs_u_cmd`` with ``peak_abs_u`` the applied peak
+    ``min(peak_abs_u_cmd, torque_limit)`` (exact: the clip is monotone), so
+    that ``peak_abs_u >= max_abs_u``. None (not measured) stays None.
+    ``lost_track_at`` is :func:`lost_track_at` with ``sim.t_steady`` and
+    ``sim.max_tracking_error`` (a run that loses track goes on to ``t_final``).
     """
     n = tape.n
     t, X, Z = tape.t[:n], tape.X[:n], tape.Z[:n]
+    sensor = getattr(assembly, "sensor", None)
+    XM = tape.XM[:n] if tape.XM is not None else _measured(sensor, t, X)
     stopped_at, reason = tape.stopped_at, tape.reason
     if tape.U is None:
-        U, bad, why = _torques(assembly.controller, t, X, Z)
+        U, bad, why = _torques(assembly.controller, t, XM, Z)
         if bad is not None:
             n = bad
-            t, X, Z, U = t[:n], X[:n], Z[:n], U[:n]
+            t, X, Z, U, XM = t[:n], X[:n], Z[:n], U[:n], XM[:n]
             if stopped_at is None or tape.t[bad] <= stopped_at:
                 stopped_at, reason = float(tape.t[bad]), why
     else:
         U = tape.U[:n]
     diverged = stopped_at is not None
+    plant = assembly.plant
+    limit = float(getattr(plant, "torque_limit", 0.0))
+    applied = np.clip(U, -limit, limit) if limit > 0.0 else U
+    peak_cmd = None
     if peak_abs_u is not None:
-        peak_abs_u = max(float(peak_abs_u), float(np.max(np.abs(U))) if U.size else 0.0)
-    return make_record(
-        assembly, engine, t, X, Z, u=U,
+        peak_cmd = max(float(peak_abs_u), float(np.max(np.abs(U))) if U.size else 0.0)
+        peak_abs_u = min(peak_cmd, limit) if limit > 0.0 else peak_cmd
+    rec = make_record(
+        assembly, engine, t, X, Z, u=applied,
         diverged=diverged, diverged_at=stopped_at, reason=reason,
         steps=int(tape.steps), wall_time_s=float(wall_time_s), setup_time_s=float(setup_time_s),
         peak_abs_u=peak_abs_u, extra=dict(extra or {}),
+        u_cmd=U, x_measured=None if XM is X else XM, torque_limit=limit, peak_abs_u_cmd=peak_cmd,
     )
+    rec.lost_track_at = lost_track_at(rec.t, rec.e, assembly.sim.t_steady,
+                                      float(getattr(assembly.sim, "max_tracking_error", 0.0)))
+    return rec

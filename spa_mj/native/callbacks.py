@@ -6,7 +6,8 @@ handed to ``mujoco.set_mjcb_act_dyn`` / ``set_mjcb_act_bias`` as their ctypes
 objects. Per stage they do what the Python callbacks of the MuJoCo engine do:
 
 * continuous mode, ``n_z > 0``: ``act_dyn`` of ``motor`` reads the stage's
-  ``x`` (qpos, qvel), ``z`` (``act``) and ``d->time``, evaluates the
+  ``x`` (qpos, qvel; the angles through the run's encoders, when it has
+  any), ``z`` (``act``) and ``d->time``, evaluates the
   controller kernel once, writes ``z'`` into ``d->act_dot`` (and returns
   ``z'[0]``, which MuJoCo stores itself when ``actdim = 1``) and keeps ``u``
   in the run's scratch; ``act_bias`` of ``motor`` returns that ``u``;
@@ -68,6 +69,7 @@ def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
         L.H_MAGIC, L.H_LEN, L.H_NZ, L.H_MOTOR, L.H_DIST, L.H_MODE, L.H_ACTADR)
     H_QL, H_VL, H_QD, H_VD = L.H_QL, L.H_VL, L.H_QD, L.H_VD
     H_CTRL, H_NCTRL, H_DISTB, H_NDIST = L.H_CTRL, L.H_NCTRL, L.H_DISTB, L.H_NDIST
+    H_ENC_CL, H_ENC_QL, H_ENC_CD, H_ENC_QD = L.H_ENC_CL, L.H_ENC_QL, L.H_ENC_CD, L.H_ENC_QD
     S_U, S_PEAK, S_HELD, S_NEVAL, S_NBAD, S_TBAD = L.S_U, L.S_PEAK, L.S_HELD, L.S_NEVAL, L.S_NBAD, L.S_TBAD
     SAMPLED = L.MODE_SAMPLED
     nan = math.nan
@@ -111,6 +113,12 @@ def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
         x2 = load_f64(qvel + 8 * int(P[H_VL]))
         x3 = load_f64(qpos + 8 * int(P[H_QD]))
         x4 = load_f64(qvel + 8 * int(P[H_VD]))
+        cl = P[H_ENC_CL]
+        if cl != 0.0:  # the encoders: floor(θ c) q, as spa_mj.sensors.Sensor.quantise
+            x1 = math.floor(x1 * cl) * P[H_ENC_QL]
+        cd = P[H_ENC_CD]
+        if cd != 0.0:
+            x3 = math.floor(x3 * cd) * P[H_ENC_QD]
         c0 = int(P[H_CTRL])
         pc = P[c0 : c0 + int(P[H_NCTRL])]
         u = ctrl_kernel(pc, t, x1, x2, x3, x4, z, zdot)
@@ -202,7 +210,7 @@ class NativeRun:
         self._block = params[c0 : c0 + int(params[L.H_NCTRL])].copy()
         self.n_z = int(params[L.H_NZ])
 
-    def params_for(self, m, controller, disturbance, *, sampled: bool = False) -> np.ndarray:
+    def params_for(self, m, controller, disturbance, *, sampled: bool = False, sensor=None) -> np.ndarray:
         """:func:`prepare` for another point that can share these hooks (same kernel pair).
 
         Raises
@@ -210,7 +218,7 @@ class NativeRun:
         NativeError
             The point has no kernel, or a different one (it needs other hooks).
         """
-        p = prepare(m, controller, disturbance, sampled=sampled)
+        p = prepare(m, controller, disturbance, sampled=sampled, sensor=sensor)
         if native_for(controller).kernel is not self.spec.kernel or (
             native_disturbance_for(disturbance).kernel is not self.dspec.kernel
         ):
@@ -290,7 +298,7 @@ def paper_addresses(m) -> tuple[int, int, int, int]:
     return int(jl.qposadr[0]), int(jl.dofadr[0]), int(jd.qposadr[0]), int(jd.dofadr[0])
 
 
-def prepare(m, controller, disturbance, *, sampled: bool = False, params=None) -> np.ndarray:
+def prepare(m, controller, disturbance, *, sampled: bool = False, params=None, sensor=None) -> np.ndarray:
     """The run's parameter array completed for model ``m``: what goes into ``d.userdata``.
 
     :func:`pack` plus the model-dependent header (actuator ids, ``act``
@@ -318,11 +326,18 @@ def prepare(m, controller, disturbance, *, sampled: bool = False, params=None) -
     p[L.H_MODE] = L.MODE_SAMPLED if sampled else L.MODE_CONTINUOUS
     p[L.H_ACTADR] = int(m.actuator_actadr[motor]) if (n_z and not sampled) else 0
     p[L.H_QL], p[L.H_VL], p[L.H_QD], p[L.H_VD] = ql, vl, qd, vd
+    p[L.H_ENC_CL] = p[L.H_ENC_QL] = p[L.H_ENC_CD] = p[L.H_ENC_QD] = 0.0
+    if sensor is not None and not sampled:
+        if not sensor.memoryless or sensor.noisy:
+            raise NativeError("the native callbacks model encoders only (sensor noise, delay and differenced "
+                              "velocities run in the Python callbacks)")
+        p[L.H_ENC_CL], p[L.H_ENC_QL] = sensor.c[0], sensor.q[0]
+        p[L.H_ENC_CD], p[L.H_ENC_QD] = sensor.c[1], sensor.q[1]
     p[L.H_MAGIC] = L.MAGIC
     return p
 
 
-def install(m, d, controller, disturbance, *, sampled: bool = False, params=None) -> NativeRun:
+def install(m, d, controller, disturbance, *, sampled: bool = False, params=None, sensor=None) -> NativeRun:
     """Verify, write the run's parameters into ``d.userdata`` and return the callbacks.
 
     Parameters
@@ -340,6 +355,10 @@ def install(m, d, controller, disturbance, *, sampled: bool = False, params=None
         Sampled (zero-order hold) mode: the motor applies :meth:`NativeRun.hold`'s value.
     params : ndarray, optional
         A :func:`pack` result for the same objects (packed here when omitted).
+    sensor : spa_mj.sensors.Sensor, optional
+        Continuous mode: its encoders quantise the angles the kernel sees
+        (one with noise, delay or differenced velocities raises NativeError;
+        sampled mode measures in the engine's loop, not here).
 
     Returns
     -------
@@ -355,7 +374,7 @@ def install(m, d, controller, disturbance, *, sampled: bool = False, params=None
         mjData field offsets do not verify against the bindings.
     """
     t0 = time.perf_counter()
-    p = prepare(m, controller, disturbance, sampled=sampled, params=params)
+    p = prepare(m, controller, disturbance, sampled=sampled, params=params, sensor=sensor)
     offs = M.offsets(m, d)  # derived once per process, verified for this pair every time
     spec = native_for(controller)
     dspec = native_disturbance_for(disturbance)

@@ -23,15 +23,24 @@ Layout (indices into the array; integers are stored as exact doubles)::
         H_NCTRL     12     its length
         H_DISTB     13     start of the disturbance block
         H_NDIST     14     its length
-        15                 reserved (0)
+        H_ENC_CL    15     load encoder: counts / 2π (0: exact θ2; continuous mode only)
+        H_ENC_QL    16     load encoder: 2π / counts, rad
+        H_ENC_CD    17     drive encoder: counts / 2π (0: exact θ1; continuous mode only)
+        H_ENC_QD    18     drive encoder: 2π / counts, rad
+        19 .. 23           reserved (0)
     [HEADER, HEADER + SCRATCH)   scratch, written by the callbacks
-        S_U         16     u of the current stage (act_dyn -> act_bias), N m
-        S_PEAK      17     running max |u| over every stage evaluation, N m (NaN sticks)
-        S_HELD      18     the held u of sampled mode, N m (written by the engine)
-        S_NEVAL     19     number of controller evaluations (stages)
-        S_NBAD      20     number of evaluations whose u or z' was not finite
-        S_TBAD      21     stage time of the first such evaluation, s (NaN: none)
-        22, 23             reserved (0)
+        S_U         24     commanded u of the current stage (act_dyn -> act_bias), N m
+        S_PEAK      25     running max |commanded u| over every stage evaluation, N m (NaN sticks)
+        S_HELD      26     the held u of sampled mode, N m (written by the engine)
+        S_NEVAL     27     number of controller evaluations (stages)
+        S_NBAD      28     number of evaluations whose u or z' was not finite
+        S_TBAD      29     stage time of the first such evaluation, s (NaN: none)
+        30, 31             reserved (0)
+
+The encoder entries quantise the angles the controller kernel sees in
+continuous mode, ``floor(θ c) q`` (:class:`spa_mj.sensors.Sensor`, the same
+operations); the torque limit is not here: MuJoCo clips the motor's force
+(its ``forcerange``), so the callbacks return the commanded torque.
     [CTRL_START, ...)      controller block (layout: the controller's pack function)
     [..., H_LEN)           disturbance block (layout: the disturbance's pack function)
 
@@ -69,14 +78,18 @@ H_CTRL = 11
 H_NCTRL = 12
 H_DISTB = 13
 H_NDIST = 14
-HEADER = 16
+H_ENC_CL = 15
+H_ENC_QL = 16
+H_ENC_CD = 17
+H_ENC_QD = 18
+HEADER = 24
 
-S_U = 16
-S_PEAK = 17
-S_HELD = 18
-S_NEVAL = 19
-S_NBAD = 20
-S_TBAD = 21
+S_U = 24
+S_PEAK = 25
+S_HELD = 26
+S_NEVAL = 27
+S_NBAD = 28
+S_TBAD = 29
 SCRATCH = 8
 
 #: Index where the controller block starts.

@@ -17,7 +17,7 @@ _TABLE = {
     "t_final": (1e5, "s", "longest sim.t_final"),
     "record_points": (2e6, "", "record points sim.t_final / sim.record_dt"),
     "mujoco_steps": (2e9, "", "MuJoCo steps sim.t_final / sim.timestep (checked when sim.engine = \"mujoco\")"),
-    "noise_samples": (1e7, "", "noise samples sim.t_final / disturbance.dt"),
+    "noise_samples": (1e7, "", "noise samples sim.t_final / disturbance.dt, and sensor noise samples sim.t_final / (sim.record_dt or, sampled, sim.control_period)"),
     "cycles": (1e4, "", "periods of the reference and of the disturbance in the run, frequency × sim.t_final / 2π"),
     "rbf_nodes": (MAX_NODES, "", "entries of controller.rbf.centers (and of a width list)"),
     "file_bytes": (MAX_BYTES, "bytes", "size of a scenario file"),

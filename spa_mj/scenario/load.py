@@ -319,6 +319,14 @@ def check_scenario(sc: Scenario, where: str = "<scenario>", origins: dict[str, s
     if s.engine == "mujoco":
         _limit(at("sim.timestep", "sim.t_final", "sim.engine"), "sim.timestep", s.timestep,
                f"MuJoCo steps {over}", s.t_final / s.timestep, "mujoco_steps")
+    problem = sc.sensor.problem(s)
+    if problem is not None:
+        raise ScenarioError(f"{at('sensor.delay', 'sensor.velocity', 'sensor.noise_std', 'sim.control_mode')}: {problem}")
+    if any(sc.sensor.std):
+        period = s.control_period if s.control_mode == "sampled" else s.record_dt
+        which = "sim.control_period" if s.control_mode == "sampled" else "sim.record_dt"
+        _limit(at("sensor.noise_std", which, "sim.t_final"), which, period,
+               f"sensor noise samples {over}", s.t_final / period, "noise_samples")
     dt = getattr(sc.disturbance, "dt", None)
     if dt is not None:
         _limit(at("disturbance.dt", "sim.t_final"), "disturbance.dt", dt,

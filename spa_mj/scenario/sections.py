@@ -1,6 +1,7 @@
 """The scenario's sections as dataclasses; every key is declared on its field.
 
-``[plant]``, ``[reference]`` and ``[sim]`` are defined here; ``[controller]``
+``[plant]``, ``[reference]`` and ``[sim]`` are defined here, ``[sensor]`` in
+:mod:`spa_mj.sensors`; ``[controller]``
 and ``[disturbance]`` hold the config of their ``kind``, defined next to the
 controller or signal (:data:`spa_mj.controllers.CONTROLLERS`,
 :data:`spa_mj.signals.DISTURBANCES`). ``[nominal]`` takes the six CMD keys of
@@ -16,6 +17,7 @@ from typing import Any
 from ..controllers import CONTROLLERS, ControllerConfig
 from ..plant import PAPER, CMDParams, Plant
 from ..schema import Boolean, Choice, ListOf, Real, Section, key, to_plain
+from ..sensors import SensorConfig
 from ..signals import AMPLITUDE_BOUND, DISTURBANCES, FREQUENCY_BOUND, DisturbanceConfig, SineReference
 from .limits import LIMITS
 
@@ -52,6 +54,11 @@ class PlantConfig(Section):
     drive_friction: float = key(0.0, Real(0.0, 1e9), unit="N m", doc="Coulomb friction torque on the drive shaft")
     load_friction: float = key(0.0, Real(0.0, 1e9), unit="N m", doc="Coulomb friction torque on the load shaft")
     backlash: float = key(0.0, Real(0.0, 1e3), unit="rad", doc="total dead-zone width of the spring deflection")
+    torque_limit: float = key(
+        0.0, Real(0.0, 1e9), unit="N m",
+        doc="motor torque limit: the plant receives the commanded torque clipped to ±torque_limit "
+            "(0: unlimited; docs/drive.md)",
+    )
 
     @property
     def params(self) -> CMDParams:
@@ -61,7 +68,7 @@ class PlantConfig(Section):
     @property
     def model(self) -> Plant:
         """The complete simulated plant (linear part, backlash, friction)."""
-        return Plant(self.params, self.backlash, self.drive_friction, self.load_friction)
+        return Plant(self.params, self.backlash, self.drive_friction, self.load_friction, self.torque_limit)
 
 
 @dataclass(frozen=True)
@@ -119,6 +126,11 @@ class SimConfig(Section):
         doc='MuJoCo: "native" (compiled numba callbacks; falls back to "python" with the reason recorded when '
             'a controller or disturbance has no compiled kernel) or "python" (the readable reference path)',
     )
+    max_tracking_error: float = key(
+        0.0, Real(0.0, 1e9), unit="rad",
+        doc="a run whose |e| exceeds this at a grid time t >= t_steady is flagged lost_track (exit 1, "
+            "a diverged point in studies; the run goes on to t_final). 0: not checked",
+    )
     step_check: bool = key(
         False, Boolean(),
         doc="rerun at half the MuJoCo timestep (analytic: rtol and atol / 100) and report the relative change "
@@ -152,6 +164,7 @@ class Scenario:
     reference: ReferenceConfig = _table(ReferenceConfig, "the desired load angle xd(t)")
     disturbance: DisturbanceConfig = _kinded(DISTURBANCES, DisturbanceConfig, "sine", "the torque disturbance d(t)")
     controller: ControllerConfig = _kinded(CONTROLLERS, ControllerConfig, "spa", "the controller")
+    sensor: SensorConfig = _table(SensorConfig, "what the controller measures: encoders, noise, delay (docs/drive.md)")
     sim: SimConfig = _table(SimConfig, "horizon, record grid, initial state, engine settings")
     source: str = field(default="<defaults>", compare=False)
 

@@ -162,7 +162,7 @@ def build_point(assembly, factory, fallback: str | None = None, *, t0: float | N
     return Point(assembly, m, d, cbs, sampled, xml, fallback, time.perf_counter() - t0)
 
 
-def run_point(point: Point, log: list, cancel=None) -> Record:
+def run_point(point: Point, log: list, cancel=None, advance=None) -> Record:
     """Step a built point with its hooks installed; return its record.
 
     Parameters
@@ -173,6 +173,9 @@ def run_point(point: Point, log: list, cancel=None) -> Record:
     cancel : threading.Event, optional
         Set by a batch being interrupted: the run raises
         :class:`~spa_mj.engines.mujoco.loops.RunCancelled` at its next grid point.
+    advance : callable (nstep) -> None, optional
+        How the loop steps ``point.d`` (default ``mujoco.mj_step``; a batch
+        steps it on ``mujoco.batch.Batch``, see :mod:`.batch`).
     """
     assembly, m, d, cbs, sampled = point.assembly, point.m, point.d, point.cbs, point.sampled
     sim = assembly.sim
@@ -180,9 +183,13 @@ def run_point(point: Point, log: list, cancel=None) -> Record:
     h = float(sim.timestep)
     n_z = int(ctrl.n_z)
     n_ctrl = int(round(sim.control_period / h)) if sampled else 0
-    tape = Tape(record_grid(sim.t_final, sim.record_dt), n_z, sim.divergence_bound, with_u=sampled)
+    sensor = getattr(assembly, "sensor", None)
+    tape = Tape(record_grid(sim.t_final, sim.record_dt), n_z, sim.divergence_bound, with_u=sampled,
+                with_measured=sampled and sensor is not None and not sensor.ideal)
     z0 = np.asarray(ctrl.initial_state(), dtype=float).reshape(n_z)
     run = RunState(m, d, cbs, assembly, tape, sampled, cancel)
+    if advance is not None:
+        run.advance = advance
     set_state(m, d, assembly.x0)
     d.time = 0.0
     wall0 = time.perf_counter()

@@ -80,6 +80,11 @@ class RunState:
     act : ndarray or None
         The motor's activation (a view of ``d.act``): the controller state
         in continuous mode with ``n_z > 0``.
+    advance : callable (nstep) -> None
+        How the loops step ``d`` by ``nstep`` steps: ``mujoco.mj_step(m, d,
+        nstep=nstep)`` by default; a batch (:mod:`.batch`) replaces it by a
+        call that steps this run's state together with others' on
+        ``mujoco.batch.Batch``'s threads and loads it back into ``d``.
     """
 
     def __init__(self, m, d, cbs, assembly, tape: Tape, sampled: bool, cancel=None):
@@ -92,6 +97,7 @@ class RunState:
         self.sampled = bool(sampled)
         self.h = float(m.opt.timestep)
         self.grid_steps = np.rint(tape.t / self.h).astype(np.int64)
+        self.advance = self._mj_step
         self.n_z = int(assembly.controller.n_z)
         self.idx = paper_indices(m)
         if not self.sampled and self.n_z:
@@ -100,13 +106,16 @@ class RunState:
         else:
             self.act = None
 
+    def _mj_step(self, nstep: int) -> None:
+        mujoco.mj_step(self.m, self.d, nstep=nstep)
+
     def x(self) -> np.ndarray:
         """The paper's ``x`` from ``qpos``, ``qvel``."""
         ql, vl, qd, vd = self.idx
         qpos, qvel = self._qpos, self._qvel
         return np.array([qpos[ql], qvel[vl], qpos[qd], qvel[vd]])
 
-    def keep(self, z, u: float | None = None) -> bool:
+    def keep(self, z, u: float | None = None, xm=None) -> bool:
         """Check and keep the current grid point (MuJoCo warnings and the callback set's
         non-finite evaluations included); False: the run stopped."""
         if self.cancel is not None and self.cancel.is_set():
@@ -123,7 +132,7 @@ class RunState:
         if self._warnings.any():
             w = warning_counts(self.d)
             problem = "MuJoCo warning " + ", ".join(f"{k} (x{v})" for k, v in w.items())
-        return self.tape.keep(x, z, u, problem)
+        return self.tape.keep(x, z, u, problem, xm)
 
     def callback_failure(self, exc: BaseException) -> None:
         """An exception came out of ``mj_step``: a divergence, or re-raised.
@@ -146,7 +155,7 @@ def run_continuous(run: RunState, z0) -> None:
     ``z0`` (the controller's initial state) is written into ``act``; the
     grid point ``t = 0`` is checked before the first step.
     """
-    m, d, tape = run.m, run.d, run.tape
+    d, tape = run.d, run.tape
     grid, grid_steps = tape.t, run.grid_steps
     if run.act is not None:
         run.act[:] = z0
@@ -156,7 +165,7 @@ def run_continuous(run: RunState, z0) -> None:
     try:
         for i in range(1, grid.size):
             k = int(grid_steps[i] - grid_steps[i - 1])
-            mujoco.mj_step(m, d, nstep=k)
+            run.advance(k)
             tape.steps += k
             d.time = grid[i]  # no round-off accumulated in the time
             if not run.keep(z.copy()):
@@ -172,22 +181,28 @@ def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
     ``(t_k, x(t_k), z_k)``; ``u_k`` is held over ``[t_k, t_k + T)`` (the
     callback set's :meth:`hold`; the motor's bias callback returns it at
     every stage) and ``z_{k+1} = z_k + T z'_k`` (forward Euler at the control
-    rate). The tape holds ``z_k`` and ``u_k`` at grid times in
-    ``[t_k, t_{k+1})``. The evaluation at a sample instant is the callback
+    rate). The controller sees the sensor's reading at ``t_k``
+    (:class:`~spa_mj.sensors.SampledReader`: encoders, noise drawn once per
+    control period, delay, differenced velocities); ``u_k`` is the commanded
+    torque (MuJoCo clips it to the motor's ``forcerange``). The tape holds
+    ``z_k``, ``u_k`` and the reading at grid times in ``[t_k, t_{k+1})``. The evaluation at a sample instant is the callback
     set's ``evaluate`` when it has one (the compiled kernel), else the
     controller's; a non-finite ``u_k`` or ``z'_k`` ends the run there, as a
     floating-point failure.
     """
-    m, d, tape, cbs = run.m, run.d, run.tape, run.cbs
+    d, tape, cbs = run.d, run.tape, run.cbs
     grid_steps = run.grid_steps
     N = tape.t.size
     h = run.h
     T = n_ctrl * h
     evaluate = getattr(cbs, "evaluate", None) or run.assembly.controller.evaluate
+    sensor = getattr(run.assembly, "sensor", None)
+    reader = None if sensor is None or sensor.ideal else sensor.reader(T, run.assembly.x0)
     isfinite = math.isfinite
     z = np.array(z0, dtype=float)
     z_next = z.copy()
     u = 0.0
+    xm = None
     gi = 0  # next grid point to keep
     step = 0
     while True:
@@ -196,7 +211,9 @@ def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
             z = z_next
             x = run.x()
             try:
-                u, zdot = evaluate(d.time, x, z)
+                if reader is not None:
+                    xm = reader.read(step // n_ctrl, x)
+                u, zdot = evaluate(d.time, x if xm is None else xm, z)
                 u = float(u)
                 zdot = np.asarray(zdot, dtype=float)
                 if not (isfinite(u) and np.isfinite(zdot).all()):
@@ -210,14 +227,14 @@ def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
             cbs.hold(u)
             z_next = z + T * zdot
         if step == grid_steps[gi]:
-            if not run.keep(z, u):
+            if not run.keep(z, u, xm):
                 return
             gi += 1
             if gi == N:
                 return
         nxt = min(int(grid_steps[gi]), (step // n_ctrl + 1) * n_ctrl)
         try:
-            mujoco.mj_step(m, d, nstep=nxt - step)
+            run.advance(nxt - step)
         except Exception as exc:
             run.callback_failure(exc)
             return

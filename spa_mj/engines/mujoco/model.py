@@ -8,7 +8,11 @@ from an installed wheel alike) and applies, by ``mujoco.MjSpec`` edits:
   gear ratio ``gr`` as the tendon coefficient ``1/gr`` on the drive, the
   spring ``k`` as the tendon stiffness, backlash as the tendon dead band
   ``springlength = [-b/2, b/2]``, Coulomb friction as joint
-  ``frictionloss`` with tight stiction settings;
+  ``frictionloss`` with tight stiction settings; the torque limit
+  ``plant.torque_limit`` as the motor's ``forcerange = [-limit, limit]``
+  (``forcelimited``): the bias callback returns the commanded torque and
+  MuJoCo clips the actuator force where it applies it, on both callback
+  paths alike;
 * the sim settings (:class:`~spa_mj.scenario.SimConfig`): ``timestep`` and
   ``integrator``;
 * the activation dimension ``n_act`` of the ``motor`` actuator (the
@@ -155,6 +159,10 @@ def build_spec(plant, sim, n_act: int = 0, disturbance_on: str = "drive") -> muj
     else:
         motor.dyntype = mujoco.mjtDyn.mjDYN_NONE
         motor.actdim = 0
+    limit = float(getattr(plant, "torque_limit", 0.0))
+    if limit > 0.0:  # MuJoCo clips the actuator force (the bias callback's commanded torque) to this range
+        motor.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        motor.forcerange = [-limit, limit]
     spec.actuator("disturbance").target = disturbance_on
 
     spec.option.timestep = float(sim.timestep)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from .pycallbacks import PythonCallbacks
 
-__all__ = ["NativeCallbacks", "choose", "native_module"]
+__all__ = ["NativeCallbacks", "choose", "native_module", "sensor_why_not"]
 
 
 def native_module():
@@ -67,7 +67,9 @@ class NativeCallbacks:
 
     def __init__(self, m, d, assembly, sampled: bool):
         native = native_module()
-        self.run = native.install(m, d, assembly.controller, assembly.disturbance, sampled=bool(sampled))
+        sensor = getattr(assembly, "sensor", None)
+        self.run = native.install(m, d, assembly.controller, assembly.disturbance, sampled=bool(sampled),
+                                  sensor=None if sensor is None or sensor.ideal else sensor)
         self.setup_time_s = self.run.setup_time_s
         layout = native.layout
         self._bad = d.userdata[layout.S_NBAD : layout.S_NBAD + 2]  # S_NBAD, S_TBAD: read at every grid point
@@ -131,4 +133,23 @@ def choose(assembly, callback_set=None):
     why = native.why_not(assembly.controller, assembly.disturbance)
     if why is not None:
         return PythonCallbacks, why
+    why = sensor_why_not(assembly)
+    if why is not None:
+        return PythonCallbacks, why
     return NativeCallbacks, None
+
+
+def sensor_why_not(assembly) -> str | None:
+    """Why the run's sensor keeps it off the native callbacks (one line), or None.
+
+    The kernels quantise the angles (encoders); measurement noise in
+    continuous mode is applied by the Python callbacks only. In sampled mode
+    the engine's loop measures at the sample instants, so every sensor runs
+    on the native callbacks.
+    """
+    sensor = getattr(assembly, "sensor", None)
+    if sensor is None or sensor.ideal or assembly.sim.control_mode == "sampled":
+        return None
+    if sensor.noisy:
+        return "sensor.noise_std in continuous mode is applied by the Python callbacks (the kernels model encoders only)"
+    return None

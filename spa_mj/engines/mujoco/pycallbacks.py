@@ -65,8 +65,13 @@ class PythonCallbacks:
     Sampled mode: ``act_bias`` of ``motor`` returns the held ``u``
     (:meth:`hold`), ``disturbance`` as above.
 
+    The controller is evaluated on the measured state ``sensor.measure(t, x)``
+    of the stage (continuous mode; the true ``x`` for an ideal sensor). The
+    bias callback returns the *commanded* torque; with a torque limit MuJoCo
+    clips it to the motor's ``forcerange`` where it applies the force.
+
     Every ``u`` the motor's ``act_bias`` returns updates :attr:`peak_abs_u`
-    (the same values the native set's peak sees).
+    (the same commanded values the native set's peak sees).
     """
 
     kind = "python"
@@ -74,6 +79,9 @@ class PythonCallbacks:
     def __init__(self, m, d, assembly, sampled: bool):
         ctrl = assembly.controller
         self.evaluate = ctrl.evaluate
+        sensor = getattr(assembly, "sensor", None)
+        # continuous mode: the controller sees sensor.measure(t, x); sampled mode measures in the loop
+        self.measure = None if (sampled or sensor is None or sensor.ideal) else sensor.measure
         self.dist_value = assembly.disturbance.value
         self.motor = int(m.actuator("motor").id)
         self.n_z = int(ctrl.n_z)
@@ -111,6 +119,8 @@ class PythonCallbacks:
         x[2] = qpos[self.qd]
         x[3] = qvel[self.vd]
         try:
+            if self.measure is not None:
+                return self.evaluate(t, self.measure(t, x), self.z)
             return self.evaluate(t, x, self.z)
         except BaseException as exc:
             self.error = (exc, x.copy())
