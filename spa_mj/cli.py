@@ -223,6 +223,10 @@ def cmd_simulate(args) -> int:
         at = "n/a" if record.diverged_at is None else f"{record.diverged_at:.6g}"
         _say(f"DIVERGED at t = {at} s: {record.reason}")
         return 1
+    if doc.get("lost_track"):
+        _say(f"LOST TRACK at t = {doc['lost_track_at']:.6g} s: |e| > sim.max_tracking_error = "
+             f"{sc.sim.max_tracking_error:g} rad after sim.t_steady = {sc.sim.t_steady:g} s")
+        return 1
     return 0
 
 
