@@ -4,8 +4,12 @@ Runs the paper's two parameter sets (ε, η, γ) = (0.1, 10, 10) and
 (0.01, 100, 100), each with the literal and the engaged RBF input preset
 (docs/equations.md §5), plus the runs that separate the paper's claim "smaller ε and
 larger η and γ improve tracking" into its parts (ε alone, γ and η together at
-γ/η = 1, γ/η alone). Writes one results folder per run, the paper-style
-comparison figures, ``summary.json`` and ``report.md``.
+γ/η = 1, γ/η alone). Under the engaged preset σ6 ∝ 1/ε cancels s/ε, so the
+same parts are run again with the input scale *fixed* to run 1's engaged
+values (:data:`FIXED`), with a scan of ε that finds where the network
+disengages. Writes one results folder per run, the comparison figures,
+``summary.json`` (the runs, the claims, the fixed σ) and ``report.md``
+(:mod:`spa_mj.reproduce_report`: every claim with its preset, runs and command).
 """
 
 from __future__ import annotations
@@ -18,10 +22,12 @@ import numpy as np
 
 from .assemble import assemble
 from .engines import check_supported, simulate
+from .progress import Progress
 from .results import atomic_folder, write_results
+from .reproduce_report import HH_OFF, claims, command, fmt, report
 from .scenario import load_scenario
 
-__all__ = ["RUNS", "reproduce"]
+__all__ = ["RUNS", "FIXED", "fixed_scale", "reproduce"]
 
 
 @dataclass(frozen=True)
@@ -49,13 +55,35 @@ RUNS = (
 )
 
 
-def _overrides(run: Run, engine: str, quick: bool) -> list[str]:
+FIXED = (
+    Run("fixed_run1", "run 1, fixed scale (= run1_engaged's σ)", 0.1, 10.0, 10.0, "fixed"),
+    Run("fixed_run2", "run 2, fixed scale", 0.01, 100.0, 100.0, "fixed"),
+    Run("fixed_eps_only", "run 1 with run 2's ε only, fixed scale", 0.01, 10.0, 10.0, "fixed"),
+    Run("fixed_ratio_10", "γ/η = 10 (γ = 100, η = 10) at run 2's ε, fixed scale", 0.01, 100.0, 10.0, "fixed"),
+    *(Run(f"fixed_eps_{e:g}", "ε scan at γ = η = 10, fixed scale", e, 10.0, 10.0, "fixed")
+      for e in (1.0, 0.3, 0.03, 0.003, 0.002, 0.001)),
+)
+"""The fixed-input-scale study: σ fixed to run 1's ``auto`` values (written out as a
+list) while ε, γ and η change, so that ε is no longer cancelled by the preset. At
+ε = 0.1 the fixed scale *is* the auto one (``gamma_eta_only`` and ``ratio_10`` hold
+unchanged), so γ and η are varied here at run 2's ε = 0.01."""
+
+RUNS = RUNS + FIXED
+
+RUN1 = Run("run1_engaged", "paper run 1, engaged preset", 0.1, 10.0, 10.0, "auto")
+"""The run whose ``auto`` scale the ``fixed`` runs use."""
+
+
+def _overrides(run: Run, engine: str, quick: bool, sigma: list[float] | None = None) -> list:
+    """The run's overrides (``--set`` strings and parsed pairs); ``sigma`` is the fixed scale."""
+    scale = (("controller.rbf.input_scale", list(sigma)) if run.preset == "fixed"
+             else f"controller.rbf.input_scale={run.preset}")
     ov = [
         "controller.kind=spa",
         f"controller.eps={run.eps}",
         f"controller.gamma={run.gamma}",
         f"controller.eta={run.eta}",
-        f"controller.rbf.input_scale={run.preset}",
+        scale,
         f"sim.engine={engine}",
     ]
     if quick:
@@ -63,7 +91,15 @@ def _overrides(run: Run, engine: str, quick: bool) -> list[str]:
     return ov + list(run.extra)
 
 
-def _figures(records: dict, out: Path) -> None:
+def fixed_scale(engine: str = "analytic", quick: bool = False) -> list[float]:
+    """Run 1's ``auto`` input scale σ (docs/equations.md §5), the ``fixed`` runs' list."""
+    from .controllers.network import input_scale
+
+    sc = load_scenario(None, _overrides(RUN1, engine, quick))
+    return [float(v) for v in input_scale(sc, assemble(sc).controller.surface)]
+
+
+def _figures(records: dict, out: Path, rows: list[dict] | None = None) -> None:
     """``paper_figs_3_to_6.png`` (the two engaged runs) and ``tracking_errors.png``;
     a run that is missing leaves its panel empty."""
     from .plots import pyplot
@@ -88,7 +124,7 @@ def _figures(records: dict, out: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(8, 4))
     for name, r in records.items():
-        if name.endswith("literal"):
+        if name.endswith("literal") or name.startswith("fixed"):
             continue
         ax.plot(r.t, r.e, lw=0.9, label=name)
     ax.set_xlabel("time (s)")
@@ -99,106 +135,39 @@ def _figures(records: dict, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "tracking_errors.png", dpi=110)
     plt.close(fig)
+    if rows:
+        _eps_figure(plt, rows, out)
 
 
-def _fmt(v, spec=".4g") -> str:
-    """A number for the report; ``n/a`` for a missing or non-finite one."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        return "n/a"
-    return format(v, spec)
-
-
-def _cell(r: dict, key: str, spec=".4g") -> str:
-    """A table cell: the metric, or why it is missing."""
-    if r.get("diverged") and r.get(key) is None:
-        return f"diverged (t = {_fmt(r.get('diverged_at'))} s)"
-    return _fmt(r.get(key), spec)
-
-
-def _claims(by: dict) -> list[str]:
-    """The paper's claims, each measured when the runs it needs gave their metrics."""
-
-    def val(name, key):
-        return by.get(name, {}).get(key)
-
-    def missing(*names):
-        gone = [n for n in names if n not in by]
-        bad = [n for n in names if n in by and by[n].get("diverged")]
-        parts = ([f"{', '.join(gone)} not run"] if gone else []) + ([f"{', '.join(bad)} diverged"] if bad else [])
-        return "; ".join(parts) or "metrics missing"
-
-    lines = []
-    h1, h2, u1 = val("run1_literal", "max_hh"), val("run2_literal", "max_hh"), val("run1_literal", "max_abs_u")
-    if None not in (h1, h2, u1):
-        lines.append(f"- *The literal settings engage the network*: max hᵀh = {_fmt(h1, '.3g')} (run 1) and "
-                     f"{_fmt(h2, '.3g')} (run 2); the literal controller's largest torque is {_fmt(u1, '.3g')} N m.")
-    else:
-        lines.append(f"- *The literal settings engage the network*: not measured ({missing('run1_literal', 'run2_literal')}).")
-    e1, e2 = val("run1_engaged", "rms_error_ss"), val("run2_engaged", "rms_error_ss")
-    if e1 is not None and e2 is not None:
-        ratio = f" (ratio {_fmt(e2 / e1, '.3f')})" if e1 > 0 else ""
-        lines.append(f"- *Run 2 tracks better than run 1*: steady rms error {_fmt(e2)} rad against {_fmt(e1)} rad{ratio}.")
-    else:
-        lines.append(f"- *Run 2 tracks better than run 1*: not measured ({missing('run1_engaged', 'run2_engaged')}).")
-    parts = [(label, name, val(name, "rms_error_ss")) for label, name in (
-        ("ε alone", "eps_only"), ("γ and η together (γ/η = 1)", "gamma_eta_only"), ("γ/η = 10", "ratio_10"))]
-    lines.append("- " + "; ".join(
-        f"*{label}*: {_fmt(v)} rad" if v is not None else f"*{label}*: not measured ({missing(name)})"
-        for label, name, v in parts) + ".")
-    lines += [
-        "- Under the engaged preset σ is computed from α(0), so the scaled input s/(ε σ6) = s b/|s(0)| does",
-        "  not depend on ε: ε drops out of the SPA controller entirely (compare eps_only with run1_engaged).",
-    ]
-    return lines
-
-
-def _report(rows: list[dict], engine: str, quick: bool) -> str:
-    """``report.md``: the table of runs and the claims; diverged runs are marked, never dropped."""
-    lines = [
-        f"# Reproduction of Yang and Liu (2018), Section V — engine `{engine}`{' (quick: 5 s runs)' if quick else ''}",
-        "",
-        "| run | what it tests | ε | γ | η | input | max hᵀh | rms e (steady) | max abs u | final φ̂ |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['name']} | {r['role']} | {r['eps']:g} | {r['gamma']:g} | {r['eta']:g} | {r['preset']} | "
-            f"{_fmt(r['max_hh'], '.3g')} | {_cell(r, 'rms_error_ss')} | {_cell(r, 'max_abs_u')} | "
-            f"{_fmt(r['final_adaptive'])} |"
-        )
-    div = [r for r in rows if r["diverged"]]
-    if div:
-        lines += ["", "Diverged: " + "; ".join(
-            f"{r['name']} at t = {_fmt(r['diverged_at'])} s ({r['diverged_reason']})" for r in div) + "."]
-    lines += ["", "## Claims", "", *_claims({r["name"]: r for r in rows})]
-    return "\n".join(lines) + "\n"
-
-
-class _Lines:
-    """Stand-in for :class:`spa_mj.progress.Progress` when that module is absent: nothing
-    beyond the per-run lines."""
-
-    def __init__(self, total: int, desc: str, quiet: bool = False, stream=None):
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def update(self, status: str, n: int = 1) -> None:
-        pass
-
-
-def _progress_class():
-    try:
-        from .progress import Progress
-    except ModuleNotFoundError as exc:
-        if exc.name != f"{__package__}.progress":
-            raise
-        return _Lines
-    return Progress
+def _eps_figure(plt, rows: list[dict], out: Path) -> None:
+    """``fixed_scale_eps.png``: steady rms and steady max hᵀh against ε, fixed scale (γ = η = 10),
+    beside the ``auto`` runs at the same γ, η."""
+    fixed = sorted((r for r in rows if r["preset"] == "fixed" and r["gamma"] == 10 and r["eta"] == 10
+                    and r["rms_error_ss"] is not None), key=lambda r: r["eps"])
+    auto = sorted((r for r in rows if r["preset"] == "auto" and r["gamma"] == 10 and r["eta"] == 10
+                   and r["rms_error_ss"] is not None), key=lambda r: r["eps"])
+    if len(fixed) < 2:
+        return
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    ax.loglog([r["eps"] for r in fixed], [r["rms_error_ss"] for r in fixed], "o-", label="fixed σ (run 1's auto)")
+    if auto:
+        ax.loglog([r["eps"] for r in auto], [r["rms_error_ss"] for r in auto], "s", ms=9, mfc="none",
+                  label="auto (σ from each ε)")
+    ax.set_ylabel("steady rms e (rad)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    hh = [max(r["max_hh_ss"] or 0.0, 1e-300) for r in fixed]
+    bx.loglog([r["eps"] for r in fixed], hh, "o-")
+    bx.axhline(HH_OFF, color="r", lw=0.8, ls="--", label=f"disengaged below {HH_OFF:g}")
+    bx.set_xlabel("ε (s)")
+    bx.set_ylabel("steady max hᵀh")
+    bx.set_ylim(bottom=1e-20)
+    bx.legend(fontsize=8)
+    bx.grid(alpha=0.3, which="both")
+    fig.suptitle("SPA, γ = η = 10: ε under a fixed input scale", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "fixed_scale_eps.png", dpi=110)
+    plt.close(fig)
 
 
 def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, plots: bool = True,
@@ -227,29 +196,42 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
     ScenarioError, OutFolderError
         Before anything runs (exit 2).
     """
+    sigma = fixed_scale(engine, quick)
     study = []
     for run in RUNS:
-        sc = load_scenario(None, _overrides(run, engine, quick)).replace(source=f"reproduce:{run.name}")
+        sc = load_scenario(None, _overrides(run, engine, quick, sigma)).replace(source=f"reproduce:{run.name}")
         check_supported(sc)
         study.append((run, sc, assemble(sc)))
     rows, records = [], {}
-    Progress = _progress_class()
     with atomic_folder(out, "reproduce") as tmp, Progress(len(study), "reproduce", quiet=quiet) as bar:
         for run, sc, assembly in study:
             rec = simulate(assembly)
             doc = write_results(rec, sc, tmp / run.name, plots=plots)
-            hh = rec.hh[np.isfinite(rec.hh)]
             row = dict(name=run.name, role=run.role, eps=run.eps, gamma=run.gamma, eta=run.eta,
-                       preset=run.preset, max_hh=float(hh.max()) if hh.size else None, **doc)
+                       preset=run.preset, **_network(rec, sc.sim.t_steady), **doc)
             rows.append(row)
             records[run.name] = rec
             bar.update("diverged" if rec.diverged else "ok")
-            status = f"DIVERGED at t = {_fmt(rec.diverged_at)} s" if rec.diverged else "ok"
+            status = f"DIVERGED at t = {fmt(rec.diverged_at)} s" if rec.diverged else "ok"
             if not quiet:
-                progress(f"{run.name:16s} rms e = {_fmt(doc['rms_error_ss'])} rad  max|u| = "
-                         f"{_fmt(doc['max_abs_u'])} N m  ({rec.wall_time_s:.1f} s, {status})")
+                progress(f"{run.name:16s} rms e = {fmt(doc['rms_error_ss'])} rad  max|u| = "
+                         f"{fmt(doc['max_abs_u'])} N m  ({rec.wall_time_s:.1f} s, {status})")
         if plots:
-            _figures(records, tmp)
-        (tmp / "summary.json").write_text(json.dumps(rows, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-        (tmp / "report.md").write_text(_report(rows, engine, quick), encoding="utf-8")
+            _figures(records, tmp, rows)
+        summary = {"command": command(engine, quick), "engine": engine, "quick": quick,
+                   "fixed_input_scale": sigma, "hh_off": HH_OFF, "runs": rows,
+                   "claims": claims({r["name"]: r for r in rows}, engine, quick)}
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        (tmp / "report.md").write_text(report(rows, engine, quick, sigma), encoding="utf-8")
     return rows
+
+
+def _network(rec, t_steady: float) -> dict:
+    """``max_hh`` over the run, ``max_hh_ss`` over the steady window and ``engaged_ss``
+    (``max_hh_ss`` >= :data:`~spa_mj.reproduce_report.HH_OFF`)."""
+    hh = np.asarray(rec.hh, dtype=float)
+    ss = np.asarray(rec.t) >= t_steady - 1e-12
+    whole, steady = hh[np.isfinite(hh)], hh[ss & np.isfinite(hh)]
+    m_ss = float(steady.max()) if steady.size else None
+    return {"max_hh": float(whole.max()) if whole.size else None, "max_hh_ss": m_ss,
+            "engaged_ss": m_ss is not None and m_ss >= HH_OFF}

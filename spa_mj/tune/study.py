@@ -80,6 +80,17 @@ def _aggregate(values: list[float], over: str) -> float:
     return float(cvar(values, 0.95))
 
 
+def _why(row: dict, status: str) -> str:
+    """Why a run does not count: failed (its error), lost the reference or diverged (when)."""
+    if row.get("error"):
+        return str(row["error"])
+    if row.get("lost_track") and not row.get("diverged"):
+        at = row.get("lost_track_at")
+        return "lost track" + (f" at t = {at:.6g} s" if at is not None else "")
+    at = row.get("diverged_at")
+    return status + (f" at t = {at:.6g} s" if at is not None else "")
+
+
 def _evaluate(spec, batch: list, runs: Path, workers: int, executor: str, scheduler, cache: dict) -> list[dict]:
     """Run every variant of every trial in ``batch`` (``[(number, params), ...]``); one result per trial."""
     from ..executors import execute
@@ -117,8 +128,7 @@ def _evaluate(spec, batch: list, runs: Path, workers: int, executor: str, schedu
                 if _STATUS_RANK[status_i] > _STATUS_RANK[res["status"]]:
                     res["status"] = status_i
                 if res["error"] is None:
-                    res["error"] = (f"variant {i}: {row.get('error') or status_i}"
-                                    + (f" at t = {row['diverged_at']:.6g} s" if row.get("diverged_at") else ""))[:500]
+                    res["error"] = f"variant {i}: {_why(row, status_i)}"[:500]
     for res in results:
         res["value"] = (_aggregate(res["values"], spec.over) if res["status"] == "ok" else math.inf)
     return results
