@@ -298,3 +298,31 @@ def test_unexpected_exception_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(cli.COMMANDS, "simulate", interrupted)
     assert cli.main(["simulate"]) == 130
     assert capsys.readouterr().err.strip() == "spa-mj: interrupted"
+
+
+def test_reproduce_quiet_reaches_reproduce(tmp_path, monkeypatch, capsys):
+    """--quiet is handed to spa_mj.reproduce.reproduce (no progress), and left out without it."""
+    import spa_mj.reproduce as rep
+
+    seen = []
+
+    def fake(out, engine="analytic", quick=False, plots=True, progress=print, quiet=False):
+        seen.append(quiet)
+        return [{"name": "run1", "diverged": False}]
+
+    monkeypatch.setattr(rep, "reproduce", fake)
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path / "r"), "--quiet"]) == 0
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path / "r")]) == 0
+    assert seen == [True, False]
+
+
+def test_blas_runs_on_one_thread_inside_a_command(monkeypatch):
+    """Every command runs with BLAS on one thread (the same bits as every sweep executor)."""
+    from threadpoolctl import threadpool_info
+
+    seen = []
+    monkeypatch.setitem(cli.COMMANDS, "simulate",
+                        lambda args: seen.append([i["num_threads"] for i in threadpool_info()
+                                                  if i["user_api"] == "blas"]) or 0)
+    assert cli.main(["simulate"]) == 0
+    assert seen and seen[0] and set(seen[0]) == {1}

@@ -299,6 +299,7 @@ def test_fuzz_cli_never_gives_a_traceback(tmp_path, monkeypatch, capsys):
             assert len(lines) == 1 and lines[0].startswith("spa-mj: error: "), what
             assert _snapshot(case) == before, what  # nothing written
         else:
+            lines = [line for line in lines if not line.startswith("sweep: ")]  # the progress lines
             assert len(lines) <= 1, what
             assert not certainly_bad, what
         assert not _leftovers(tmp_path, case), (what, _leftovers(tmp_path, case))
