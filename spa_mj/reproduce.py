@@ -161,7 +161,7 @@ def _eps_figure(plt, rows: list[dict], out: Path) -> None:
     bx.axhline(HH_OFF, color="r", lw=0.8, ls="--", label=f"disengaged below {HH_OFF:g}")
     bx.set_xlabel("ε (s)")
     bx.set_ylabel("steady max hᵀh")
-    bx.set_ylim(bottom=1e-20)
+    bx.set_ylim(1e-20, 1e2)
     bx.legend(fontsize=8)
     bx.grid(alpha=0.3, which="both")
     fig.suptitle("SPA, γ = η = 10: ε under a fixed input scale", fontsize=10)
