@@ -462,6 +462,8 @@ class study_folder(_Claimed):
         try:
             t = self.target
             self.made = []
+            if os.path.isdir(t / "runs"):
+                clean_stale_in(t / "runs")  # what a worker process killed mid-point left behind
             _write_manifest(t, self.kind, _study_files(t, self.kind))
         except OSError:
             if exc_type is None:

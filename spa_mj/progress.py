@@ -113,7 +113,14 @@ class Progress:
             return
         if self._bar is not None:
             self._bar.set_postfix_str(self._counts_text(), refresh=False)
-            self._bar.update(n)
+            if status == "resumed":  # no time taken: counted as tqdm's initial, out of the rate and ETA
+                bar = self._bar
+                bar.initial += n
+                bar.n += n
+                bar.last_print_n += n
+                bar.refresh()
+            else:
+                self._bar.update(n)
         else:
             rate, eta = self.rate_eta()
             rate_text = "?" if rate is None else f"{rate:.3g} pt/s"

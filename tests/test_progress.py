@@ -85,3 +85,15 @@ def test_sweep_progress_on_stderr_and_quiet(tmp_path, capsys):
     assert cli.main(["sweep", str(f), "--executor", "serial", "--out", str(tmp_path / "a"), "--quiet"]) == 0
     cap = capsys.readouterr()
     assert cap.err == "" and "summary" in cap.out
+
+
+def test_resumed_points_stay_out_of_the_bars_rate(monkeypatch):
+    """tqdm: 40 resumed points at the start count as done but not in the rate."""
+    s = _Tty()
+    with Progress(50, "sweep", stream=s) as bar:
+        bar.update("resumed", 40)
+        assert bar._bar.n == 40 and bar._bar.format_dict["initial"] == 40
+        bar.update("ok")
+        assert bar._bar.n == 41
+        d = bar._bar.format_dict
+        assert d["n"] - d["initial"] == 1

@@ -453,3 +453,32 @@ def test_process_executor_with_one_worker_runs_points_in_a_child(tmp_path, monke
     log.unlink()
     run_sweep(f, tmp_path / "s", executor="serial", **QUIET)
     assert {int(x) for x in log.read_text(encoding="utf-8").split()} == {os.getpid()}
+
+
+def test_a_process_worker_that_dies_fails_its_points_and_leaves_nothing(tmp_path, monkeypatch):
+    """A worker process killed mid-point (os._exit inside the run): its points are
+    failed (BrokenProcessPool), their folders absent, the dead worker's temporary
+    removed when the study closes; the next invocation runs them."""
+    import multiprocessing
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the dying wrapper reaches the worker only by fork")
+    import spa_mj.engines as engines
+
+    real = engines.simulate
+    parent = os.getpid()
+
+    def dying(assembly):
+        if os.getpid() != parent and assembly.scenario.plant.k == 8.0:
+            os._exit(9)
+        return real(assembly)
+
+    monkeypatch.setattr(engines, "simulate", dying)
+    f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [8.0]\n')
+    out = tmp_path / "out"
+    rows = run_sweep(f, out, workers=1, executor="process", **QUIET)
+    assert [r["status"] for r in rows] == ["failed"] and "BrokenProcessPool" in rows[0]["error"]
+    assert list((out / "runs").iterdir()) == []
+    assert [q.name for d in (tmp_path, out) for q in d.iterdir() if q.name.startswith(".")] == []
+    monkeypatch.setattr(engines, "simulate", real)
+    assert [r["status"] for r in run_sweep(f, out, workers=1, executor="process", **QUIET)] == ["ok"]
