@@ -97,8 +97,9 @@ def _parser() -> argparse.ArgumentParser:
     swp = sub.add_parser("sweep", help="run a grid or random study over scenario keys (resumable)")
     swp.add_argument("sweep", help="sweep TOML file")
     swp.add_argument("--workers", type=_workers, default=1,
-                     help=f"parallel workers, 1..{MAX_WORKERS} (default 1): processes, or threads for the MuJoCo "
-                          "points with --executor threads")
+                     help=f"parallel workers, 1..{MAX_WORKERS} (default 1): processes, threads for the MuJoCo "
+                          "points with --executor threads, or the local cluster's processes with --executor dask "
+                          "and no --scheduler")
     swp.add_argument("--executor", choices=("process", "threads", "serial", "dask"), default="process",
                      help="process: points in worker processes (default); threads: MuJoCo points on threads "
                           "of this process (native callbacks), analytic points in processes; serial: one by one "
