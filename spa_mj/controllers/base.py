@@ -13,32 +13,99 @@ The analytic engine integrates ``[x, z]`` with SciPy; the MuJoCo engine stores
 callbacks. Controllers never hold time, plant state or history of their own.
 
 Every kind has a config dataclass (derived from :class:`ControllerConfig`:
-the common keys ``kind`` and ``c``) and a factory
+the common keys ``kind``, ``c`` and the estimator keys) and a factory
 ``factory(sc, reference) -> Controller``, registered in :data:`CONTROLLERS`
-next to its definition.
+next to its definition. :data:`CONTROLLERS` wraps every factory so that
+``controller.estimator = "observer"`` puts the built controller behind a
+Luenberger observer (:class:`spa_mj.observer.Observed`, docs/equations.md
+§10); nothing else has to know about the estimator.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import ScenarioError
 from ..registry import Registry
-from ..schema import ListOf, Real, Section, key, kind_key
+from ..schema import Choice, ListOf, Real, Section, key, kind_key
 from ..surface import floats4
 
-__all__ = ["Controller", "ControllerConfig", "CONTROLLERS", "EMPTY", "eps_key"]
+__all__ = [
+    "Controller",
+    "ControllerConfig",
+    "ControllerRegistry",
+    "CONTROLLERS",
+    "EMPTY",
+    "eps_key",
+    "with_estimator",
+    "DEFAULT_OBSERVER_POLES",
+    "DEFAULT_OBSERVER_NOISE",
+]
 
 #: ``z'`` of a controller without state.
 EMPTY = np.zeros(0)
 
-#: ``controller.kind`` -> (config class, factory ``(sc, reference) -> Controller``).
-CONTROLLERS = Registry("controller.kind")
-
 #: Bound on each of c1, c2, c3.
 C_BOUND = 1e6
+
+#: Default observer poles, 1/s (docs/equations.md §10: about twice the fastest
+#: pole of the default LQR loop, |λ| ≈ 51 rad/s, and three times the plant's
+#: torsional mode, |λ| ≈ 35.6 rad/s; T·max|λ| = 0.16 at the default 1 ms
+#: control period of sampled mode).
+DEFAULT_OBSERVER_POLES = (-100.0, -120.0, -140.0, -160.0)
+
+#: Default noise intensities of ``observer_gain = "lqe"``: white torque noise on
+#: the drive and on the load, (N m)^2 s, and white noise on the measured θ2 and
+#: θ1, rad^2 s (docs/equations.md §10: the angles' intensity is the quantisation
+#: noise of a 4096-count encoder read every 1 ms, (2π/4096)²/12 · 1e-3 s).
+DEFAULT_OBSERVER_NOISE = (1e-6, 1e-4, 2e-10, 2e-10)
+
+#: Bound on |observer pole|, 1/s.
+OBSERVER_POLE_BOUND = 1e6
+
+
+def with_estimator(factory):
+    """``factory`` followed by the estimator its scenario's ``controller.estimator`` asks for.
+
+    With ``"state"`` (the default, and for a config without the key) the
+    factory's controller is returned as built; with ``"observer"`` it is
+    wrapped by :func:`spa_mj.observer.make_observed` (a Luenberger observer on
+    the nominal model feeding the controller its estimate of ``x``).
+    The original factory is ``__wrapped__``.
+    """
+
+    @functools.wraps(factory)
+    def build(sc, reference):
+        inner = factory(sc, reference)
+        if getattr(sc.controller, "estimator", "state") != "observer":
+            return inner
+        from ..observer import make_observed
+
+        return make_observed(sc, inner)
+
+    return build
+
+
+class ControllerRegistry(Registry):
+    """The controller kinds: a :class:`~spa_mj.registry.Registry` whose factories
+    honour ``controller.estimator`` (:func:`with_estimator`).
+
+    Every path that builds a controller from a scenario (assembly, the
+    scenario's trial build at validation, linearize) goes through
+    ``get(kind).factory``, so the observer is built and checked on all of them.
+    """
+
+    def register(self, kind, config_cls, factory) -> None:
+        """As :meth:`Registry.register`; the stored factory is ``with_estimator(factory)``."""
+        super().register(kind, config_cls, with_estimator(factory) if callable(factory) else factory)
+
+
+#: ``controller.kind`` -> (config class, factory ``(sc, reference) -> Controller``).
+CONTROLLERS = ControllerRegistry("controller.kind")
 
 
 @dataclass(frozen=True)
@@ -59,6 +126,39 @@ class ControllerConfig(Section):
         unit="1/s^3, 1/s^2, 1/s",
         doc="c1, c2, c3 of s = c1 e0 + c2 e1 + c3 e2 + e3; λ³ + c3 λ² + c2 λ + c1 must be Hurwitz",
     )
+    estimator: str = key(
+        "state",
+        Choice("state", "observer"),
+        doc='what the controller is fed: "state" (the measured x as given) or "observer" (a Luenberger '
+            "observer on the nominal model reconstructs x from the measured θ2 and θ1; docs/equations.md §10)",
+    )
+    observer_gain: str = key(
+        "place",
+        Choice("place", "lqe"),
+        doc='observer gain L: "place" (poles observer_poles) or "lqe" (Kalman gain from observer_noise)',
+    )
+    observer_poles: tuple[float, float, float, float] = key(
+        DEFAULT_OBSERVER_POLES,
+        ListOf(Real(-OBSERVER_POLE_BOUND, 0.0, hi_open=True), n=4),
+        unit="1/s",
+        doc='eig(A - L C) for observer_gain = "place": four distinct real poles < 0',
+    )
+    observer_noise: tuple[float, float, float, float] = key(
+        DEFAULT_OBSERVER_NOISE,
+        ListOf(Real(0.0, 1e12, lo_open=True), n=4),
+        unit="(N m)^2 s, (N m)^2 s, rad^2 s, rad^2 s",
+        doc='for observer_gain = "lqe": white-noise intensities of the drive torque, the load torque, '
+            "the measured θ2 and the measured θ1",
+    )
+
+    def _check(self) -> None:
+        p = sorted(self.observer_poles)
+        scale = max(abs(v) for v in p)
+        for a, b in zip(p, p[1:]):
+            if b - a <= 1e-6 * scale:
+                raise ScenarioError(
+                    f"{self.section}.observer_poles must be four distinct poles, got {list(self.observer_poles)}"
+                )
 
 
 def eps_key(doc: str = "ε of the target dynamics s' = -s/ε (docs/equations.md §4)"):

@@ -18,6 +18,7 @@ import numpy as np
 from .. import plant as _plant
 from .closed_loop import caveats, closed_loop_ideal, hurwitz_check, ideal_eps
 from .discrete import transition_check
+from .observed import observer_check
 from .numerics import (
     REL_ERROR_DEFINITION,
     STATE_NAMES,
@@ -146,6 +147,9 @@ class LinearizationReport:
         :func:`~spa_mj.linearize.closed_loop.closed_loop_ideal`, or, when c is not
         Hurwitz, ``eps``, ``eps_source``, ``poles = None`` and ``reason``.
     caveats : list of str
+    observer : dict or None
+        :func:`~spa_mj.linearize.observed.observer_check` when
+        ``controller.estimator = "observer"``, else None (no key in the JSON).
     figure : str or None
         Path of the Bode figure once written.
     """
@@ -158,6 +162,7 @@ class LinearizationReport:
     hurwitz: dict
     closed_loop_ideal: dict
     caveats: list[str]
+    observer: dict | None = None
     figure: str | None = None
 
     @property
@@ -191,6 +196,8 @@ class LinearizationReport:
         if self.transition_fd is not None:
             doc["transition_fd"] = self.transition_fd
         doc.update(hurwitz=self.hurwitz, closed_loop_ideal=self.closed_loop_ideal, caveats=list(self.caveats))
+        if self.observer is not None:
+            doc["observer"] = self.observer
         if self.figure is not None:
             doc["figure"] = self.figure
         return jsonable(doc)
@@ -249,6 +256,7 @@ def build_report(scenario, x0=None, u0: float = 0.0) -> LinearizationReport:
         hurwitz=hz,
         closed_loop_ideal=cl,
         caveats=caveats(scenario),
+        observer=observer_check(scenario) if getattr(scenario.controller, "estimator", "state") == "observer" else None,
     )
 
 
@@ -348,6 +356,27 @@ def _loop_text(hz: dict, cl: dict) -> list[str]:
     return lines
 
 
+def _observer_text(ob: dict) -> list[str]:
+    if not ob.get("available"):
+        return [f"observer: not available ({ob.get('reason')})"]
+    lines = [
+        f"observer (y = [theta2, theta1], gain {ob['gain']}, observability rank {ob['observability_rank']}):",
+        "  plant poles (nominal):   " + ", ".join(_fmt_c(z) for z in ob["plant_poles"]),
+        "  observer poles designed: " + ", ".join(_fmt_c(z) for z in ob["poles_designed"]),
+        "  achieved eig(A - L C):   " + ", ".join(_fmt_c(z) for z in ob["poles_achieved"])
+        + f"; max pole distance {ob['max_pole_error']:.2e}",
+    ]
+    sm = ob.get("sampled")
+    if sm:
+        lines.append(f"  sampled at T = {sm['control_period']:g} s: max |lambda| T = {sm['max_abs_lambda_T']:.3g}, "
+                     f"forward Euler max |1 + lambda T| = {sm['euler_factor']:.3g}")
+    cl = ob["closed_loop"]
+    lines.append(f"  closed loop, {cl['controller']} at the estimate: poles " + ", ".join(_fmt_c(z) for z in cl["poles"]))
+    lines.append(f"  expected (separation: state feedback and observer poles): max pole distance "
+                 f"{cl['max_pole_error']:.2e} ({cl['max_rel_pole_error']:.2e} relative)")
+    return lines
+
+
 def format_report(doc: dict) -> str:
     """The human-readable text of a report document (:meth:`LinearizationReport.to_json`)."""
     routes = [r for r in ROUTES if r in doc["routes"]]
@@ -371,6 +400,8 @@ def format_report(doc: dict) -> str:
     if doc.get("transition_fd"):
         lines += [""] + _transition_text(doc["transition_fd"])
     lines += [""] + _loop_text(doc["hurwitz"], doc["closed_loop_ideal"])
+    if doc.get("observer"):
+        lines += [""] + _observer_text(doc["observer"])
     lines += [f"CAVEAT: {c}" for c in doc["caveats"]]
     if doc.get("figure"):
         lines.append(f"Bode figure: {doc['figure']}")

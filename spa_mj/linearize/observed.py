@@ -1,0 +1,174 @@
+"""The observer of ``controller.estimator = "observer"`` and the loop it closes, linearized.
+
+:func:`observer_check` reports the observer (docs/equations.md §10) beside
+the plant: its gain, designed and achieved poles ``eig(A - L C)``, the
+observability rank and, in sampled mode, the forward-Euler factor at the
+control period. Its ``closed_loop`` linearizes the plant under a linear
+state feedback evaluated at the observer's estimate (the scenario's LQR, or
+the ideal controller of docs/equations.md §4 for every other kind) with
+python-control: by the separation principle its poles are the state
+feedback's and the observer's together (plant = nominal). docs/linearize.md
+("Observer") describes the keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import control
+import numpy as np
+
+from .. import plant as _plant
+from .closed_loop import hurwitz_roots, ideal_eps
+from .numerics import STATE_NAMES, match_poles, pairs, refine_multiple_roots
+
+__all__ = ["observer_check", "closed_loop_observed", "observed_controller"]
+
+
+def _design(scenario):
+    from ..observer import C_MEASURED, design
+
+    d = design(scenario.nominal, scenario.controller)
+    return d, C_MEASURED
+
+
+def observer_check(scenario) -> dict:
+    """The observer of ``scenario`` beside the nominal plant's poles (``estimator = "observer"``).
+
+    Returns
+    -------
+    dict
+        ``gain`` ("place" or "lqe"), ``C`` (2 x 4, y = [θ2, θ1]),
+        ``observability_rank``, ``L`` (4 x 2), ``poles_designed``,
+        ``poles_achieved`` (``eig(A - L C)``), ``max_pole_error`` (1/s, best
+        matching), ``plant_poles`` (``eig(A)`` of the nominal model), ``noise``
+        (lqe: drive torque, load torque, θ2, θ1 intensities; else None),
+        ``sampled`` (sampled mode: ``control_period``, ``max_abs_lambda_T``,
+        ``euler_factor`` = ``max |1 + λ T|``; else None) and ``closed_loop``
+        (:func:`closed_loop_observed`). When the observer cannot be built:
+        ``available: false`` and ``reason``.
+    """
+    from ..observer import euler_factor
+
+    try:
+        d, C = _design(scenario)
+    except ValueError as exc:
+        return {"available": False, "reason": str(exc)}
+    A = d.A
+    out = {
+        "available": True,
+        "gain": d.gain,
+        "C": C.tolist(),
+        "observability_rank": int(np.linalg.matrix_rank(np.asarray(control.obsv(A, C)))),
+        "L": d.L.tolist(),
+        "poles_designed": pairs(d.poles_designed),
+        "poles_achieved": pairs(d.poles_achieved),
+        "max_pole_error": match_poles(d.poles_achieved, d.poles_designed),
+        "plant_poles": pairs(np.linalg.eigvals(A)),
+        "noise": None if d.noise is None else list(d.noise),
+        "sampled": None,
+    }
+    sim = scenario.sim
+    if sim.control_mode == "sampled":
+        T = float(sim.control_period)
+        out["sampled"] = {
+            "control_period": T,
+            "max_abs_lambda_T": float(np.max(np.abs(d.poles_achieved)) * T),
+            "euler_factor": euler_factor(d.poles_achieved, T),
+        }
+    out["closed_loop"] = closed_loop_observed(scenario)
+    return out
+
+
+def observed_controller(scenario, inner_kind: str | None = None, eps: float | None = None):
+    """The controller of :func:`closed_loop_observed`: state feedback behind the scenario's observer.
+
+    ``inner_kind`` "lqr" (the scenario's LQR keys when its kind is lqr, else
+    the LQR defaults) or "ideal" (``c`` and :func:`~.closed_loop.ideal_eps`);
+    default: "lqr" for an lqr scenario, "ideal" otherwise. The reference has
+    zero amplitude (``xd ≡ 0``), so that ``x = x̂ = 0`` is the equilibrium.
+    Built through :func:`spa_mj.assemble.make_controller` (the controller
+    registry's factory with ``estimator = "observer"``).
+
+    Returns
+    -------
+    (controller, inner_kind, eps) : (Observed, str, float or None)
+    """
+    from ..assemble import make_controller
+    from ..controllers.ideal import IdealConfig
+    from ..controllers.lqr import LQRConfig
+    from ..signals import SineReference
+
+    cfg = scenario.controller
+    kind = inner_kind or ("lqr" if cfg.kind == "lqr" else "ideal")
+    common = {f: getattr(cfg, f) for f in ("c", "observer_gain", "observer_poles", "observer_noise")}
+    common["estimator"] = "observer"
+    if kind == "lqr":
+        new = dataclasses.replace(cfg, estimator="observer") if cfg.kind == "lqr" else LQRConfig(**common)
+        e = None
+    elif kind == "ideal":
+        e = ideal_eps(scenario, eps)[0]
+        new = IdealConfig(eps=e, **common)
+    else:
+        raise ValueError(f"inner_kind must be 'lqr' or 'ideal', got {kind!r}")
+    sc = scenario.replace(controller=new)
+    ctrl = make_controller(sc, SineReference(0.0, scenario.reference.frequency))
+    return ctrl, kind, e
+
+
+def closed_loop_observed(scenario, inner_kind: str | None = None, eps: float | None = None) -> dict:
+    """Plant + observer + state feedback at ``x̂``, linearized at 0 by ``control.linearize``.
+
+    The ``nlsys`` has the state ``[x (4), x̂ (4)]`` (paper order, then the
+    estimate), one input ``w`` (a torque on the drive the observer does not
+    know) and output θ2; the plant is :func:`spa_mj.plant.dynamics` with the
+    scenario's plant and backlash. Expected poles (plant = nominal, the
+    separation principle): the state feedback's (LQR: ``eig(A - B K)``;
+    ideal: the Hurwitz roots and ``-1/ε``) together with ``eig(A - L C)``.
+
+    Returns
+    -------
+    dict
+        ``controller`` ("lqr" or "ideal"), ``eps`` (ideal, s; else None),
+        ``states``, ``poles``, ``state_feedback_poles``, ``observer_poles``,
+        ``expected_poles``, ``max_pole_error`` (1/s, best matching),
+        ``max_rel_pole_error`` (that over the largest |expected pole|),
+        ``nominal_equals_plant``.
+    """
+    ctrl, kind, e = observed_controller(scenario, inner_kind, eps)
+    plant = scenario.plant.model
+    p, b = plant.params, plant.backlash
+    n = ctrl.n_z
+
+    def upd(t, xz, w, params):
+        u, zdot = ctrl.evaluate(t, xz[:4], xz[4:])
+        return np.concatenate([_plant.dynamics(p, xz[:4], u + float(w[0]), backlash=b), zdot])
+
+    def out(t, xz, w, params):
+        return np.array([xz[0]])
+
+    states = list(STATE_NAMES) + [f"{s}_hat" for s in STATE_NAMES]
+    nl = control.nlsys(upd, out, inputs=["w"], states=states, outputs=["theta2"], name="cmd_observed_loop")
+    lin = control.linearize(nl, np.zeros(4 + n), [0.0])
+    A = np.asarray(lin.A)
+    raw = np.linalg.eigvals(A)
+    poles = refine_multiple_roots(raw, np.real(np.poly(A)))
+    if kind == "lqr":
+        sf = np.asarray(ctrl.inner.closed_loop_poles, dtype=complex)
+    else:
+        sf = np.concatenate([hurwitz_roots(scenario.controller.c), [-1.0 / e]])
+    obs = np.linalg.eigvals(ctrl.M)
+    expected = np.concatenate([sf, obs])
+    err = match_poles(poles, expected)
+    return {
+        "controller": kind,
+        "eps": e,
+        "states": states,
+        "poles": pairs(poles),
+        "state_feedback_poles": pairs(sf),
+        "observer_poles": pairs(obs),
+        "expected_poles": pairs(expected),
+        "max_pole_error": err,
+        "max_rel_pole_error": float(err / np.max(np.abs(expected))),
+        "nominal_equals_plant": scenario.nominal == p,
+    }
