@@ -226,6 +226,8 @@ def _run_points(study: Path, points, ids, design, workers, executor, scheduler, 
         if not quiet:
             say(f"sweep: {len(points)} points ({len(first)} distinct), {len(first) - len(todo)} already done, "
                 f"{len(todo)} to run ({executor} executor)")
+        if client is not None and todo and not quiet:
+            say(_cluster_line(client, scheduler))
         bar.update("resumed", len(first) - len(todo))
         for row in _execute(todo, workers, executor, scheduler, client):
             rows[row["index"]] = row
@@ -238,6 +240,18 @@ def _run_points(study: Path, points, ids, design, workers, executor, scheduler, 
     if plots:
         _study_figures(study, ordered, design, say if not quiet else (lambda *_: None))
     return ordered
+
+
+def _cluster_line(client, scheduler: str) -> str:
+    """What the dask scheduler has to offer, in one line (its workers and their threads)."""
+    workers = client.scheduler_info().get("workers", {})
+    threads = sum(int(w.get("nthreads", 0)) for w in workers.values())
+    if not workers:
+        return f"sweep: dask scheduler {scheduler} has no workers yet: the points wait for a dask worker to join"
+    text = f"sweep: dask scheduler {scheduler}: {len(workers)} workers, {threads} threads"
+    if threads > len(workers):
+        text += " (one point at a time per worker process: start workers with --nthreads 1)"
+    return text
 
 
 def _row_of(i: int, point: dict, pid: str, doc: dict) -> dict:

@@ -156,12 +156,17 @@ def test_dask_cluster_gives_the_process_executors_numbers(dask_cluster, tmp_path
     every folder, with the same metrics and trajectories as --executor process."""
     address, _tmpdir = dask_cluster
     f = _study(tmp_path)
-    assert cli.main(["sweep", str(f), "--executor", "dask", "--scheduler", address, "--out", str(tmp_path / "d"),
-                     "--quiet"]) == 0
+    lines = []
+    run_sweep(f, tmp_path / "d", executor="dask", scheduler=address, progress=lines.append)
+    assert lines == ["sweep: 4 points (4 distinct), 0 already done, 4 to run (dask executor)",
+                     f"sweep: dask scheduler {address}: 2 workers, 2 threads"]
+    lines.clear()
     assert cli.main(["sweep", str(f), "--executor", "process", "--workers", "2", "--out", str(tmp_path / "p"),
                      "--quiet"]) == 0
     _same_points(tmp_path / "d", tmp_path / "p")
     assert {r["sim.engine"] for r in _rows(tmp_path / "d")} == {"analytic", "mujoco"}
+    run_sweep(f, tmp_path / "d", executor="dask", scheduler=address, progress=lines.append)  # all resumed
+    assert lines == ["sweep: 4 points (4 distinct), 4 already done, 0 to run (dask executor)"]
     _no_temporaries(tmp_path / "d", tmp_path / "d" / "runs")
     for r in _rows(tmp_path / "d"):
         man = json.loads((tmp_path / "d" / r["folder"] / "manifest.json").read_text(encoding="utf-8"))
