@@ -278,3 +278,49 @@ def test_bad_scheduler_exits_2_before_anything(tmp_path, capsys, monkeypatch, ar
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and word in err[0] and len(err[0]) < 400, err
     assert not out.exists()
+
+
+def test_a_dask_task_runs_one_point_at_a_time_per_process(monkeypatch, tmp_path):
+    """Two tasks on two threads of one worker process: the runs never overlap (MuJoCo's
+    hooks are process-global), and each returns its folder's files."""
+    import threading
+
+    import spa_mj.executors as executors
+    from spa_mj import __version__
+
+    active, peak = [0], [0]
+    lock = threading.Lock()
+
+    def fake_run(scenario, folder, plots):
+        with lock:
+            active[0] += 1
+            peak[0] = max(peak[0], active[0])
+        time.sleep(0.2)
+        (folder / "metrics.json").write_text("{}", encoding="utf-8")
+        (folder / "sub").mkdir()
+        (folder / "sub" / "x.bin").write_bytes(b"\0\1")
+        with lock:
+            active[0] -= 1
+        return {"diverged": False}
+
+    import tempfile
+
+    monkeypatch.setattr(executors, "_run_into", fake_run)
+    private = tmp_path / "worker-tmp"
+    private.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(private))
+    results = []
+    threads = [threading.Thread(target=lambda: results.append(executors._dask_point(None, False, __version__)))
+               for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=10)
+    assert peak[0] == 1 and len(results) == 2 and list(private.iterdir()) == []  # private folders removed
+    assert all(r["files"] == {"metrics.json": b"{}", "sub/x.bin": b"\0\1"} for r in results)
+    assert executors._dask_point(None, False, "0.0.0-other")["error"].startswith("the dask worker runs spa-mj")
+    executors._write_files(tmp_path, results[0]["files"])
+    assert (tmp_path / "sub" / "x.bin").read_bytes() == b"\0\1"
+    for bad in ("../x", "/etc/x", ""):
+        with pytest.raises(ValueError, match="unsafe"):
+            executors._write_files(tmp_path, {bad: b""})
