@@ -210,3 +210,26 @@ def test_element_parameter_and_runs_cap(tmp_path, capsys):
     n = MAX_RUNS // 20 + 1
     assert cli.main(["tune", str(tmp_path / "t.toml"), "--trials", str(n), "--out", str(tmp_path / "s")]) == 2
     assert "runs, more than the limit" in capsys.readouterr().err
+
+
+def test_trial_left_running_is_finished_next_time(tmp_path, capsys):
+    """A trial asked but never told (an interrupted invocation) is evaluated with its recorded
+    values at the start of the next invocation, and counts beside the new ones."""
+    from spa_mj.folders import study_folder
+    from spa_mj.tune.output import FILES
+    from spa_mj.tune.spec import load_tuning
+    from spa_mj.tune.study import open_study
+
+    tune = _write(tmp_path, LINEAR)
+    spec = load_tuning(tune)
+    out = tmp_path / "s"
+    with study_folder(out, "tune", FILES) as folder:
+        study = open_study(folder / "study.db", spec.identity())
+        study.ask({p.name: p.distribution() for p in spec.space})
+        study.ask({p.name: p.distribution() for p in spec.space})
+        left = [t.params["reference.amplitude"] for t in study.trials]
+    assert cli.main(["tune", str(tune), "--trials", "1", "--out", str(out), "--executor", "serial"]) == 0
+    rows = _rows(out)
+    assert [r["state"] for r in rows] == ["COMPLETE"] * 3
+    assert [float(r["reference.amplitude"]) for r in rows[:2]] == left
+    assert all(math.isfinite(float(r["value"])) for r in rows)

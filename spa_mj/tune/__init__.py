@@ -105,8 +105,10 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
                     val = f"{res['value']:.6g}" if res["status"] == "ok" else f"inf ({res['error']})"
                     progress(f"trial {res['number']:4d}: {val}   {params}"[:300])
 
-            told = run_trials(spec, study, trials, folder / "runs", workers, executor, scheduler, on_trial=said)
-        write_trials_csv(study, spec, folder)
+            try:
+                told = run_trials(spec, study, trials, folder / "runs", workers, executor, scheduler, on_trial=said)
+            finally:  # also on an interruption: the trials told so far (the next invocation finishes the rest)
+                write_trials_csv(study, spec, folder)
         best = write_best(study, spec, folder)
         write_figures(study, spec, folder)
     return {"trials": len(study.trials), "before": before, "new": told, "folder": Path(out),
