@@ -62,7 +62,8 @@ __all__ = ["MAX_POINTS", "MAX_SEED", "METRIC_COLUMNS", "STAT_METRICS", "load_swe
 
 _TOP = ("base", "set", "grid", "random")
 STAT_METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy")
-"""The metrics summarised under ``stats`` in ``summary.json``."""
+"""The metrics summarised under ``stats`` in ``summary.json`` (and ``saturated_fraction``
+when the runs' metrics hold it)."""
 _ = _run_one  # re-exported for callers of the former private name
 
 
@@ -288,6 +289,7 @@ def _write_summary(out: Path, rows: list[dict], design: dict) -> None:
     w.writeheader()
     w.writerows({k: _cell(v) for k, v in r.items()} for r in rows)
     keys = design["keys"] if design["kind"] == "grid" else None
-    doc = {"points": rows, "stats": study_stats(rows, STAT_METRICS, keys=keys)}
+    metrics = STAT_METRICS + tuple(m for m in ("saturated_fraction",) if any(m in r for r in rows))
+    doc = {"points": rows, "stats": study_stats(rows, metrics, keys=keys)}
     write_text_atomic(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
     write_text_atomic(out / "summary.csv", buf.getvalue())

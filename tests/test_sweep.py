@@ -357,6 +357,7 @@ def test_summary_holds_points_and_their_statistics(tmp_path):
     sine = [r["iae"] for r in rows if r["disturbance.kind"] == "sine"]
     assert st["marginals"]["disturbance.kind"]['"sine"']["iae"]["mean"] == pytest.approx(np.mean(sine), rel=1e-14)
     assert list(st["marginals"]["plant.k"]) == ["7.0", "8.0", "9.0"]
+    assert st["saturated_fraction"]["max"] == max(r["saturated_fraction"] for r in rows)  # a metric of every run
     g = _write(tmp_path, TINY + '[random]\nn = 3\nseed = 2\n"plant.k" = {low = 7.0, high = 9.0}\n', "r.toml")
     rows = run_sweep(g, tmp_path / "rnd", executor="serial", **QUIET)
     doc = _json(tmp_path / "rnd" / "summary.json")
