@@ -27,6 +27,7 @@ registry calls when a scenario asks for the observer
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -74,15 +75,24 @@ def place_gain(A, C, poles) -> np.ndarray:
     Raises
     ------
     ValueError
-        ``(A, C)`` is not observable, or the placement failed.
+        ``(A, C)`` is not observable, or the placement failed or missed the
+        poles by more than 1e-6 of the largest ``|pole|``.
     """
     import control
 
     A, C = np.asarray(A, dtype=float), np.asarray(C, dtype=float)
     _check_observable(A, C)
-    L = np.asarray(control.place(A.T, C.T, list(poles)), dtype=float).T
+    with warnings.catch_warnings():
+        # SciPy's YT iteration may stop before its eigenvector-conditioning goal; the
+        # poles are still placed, which is checked below.
+        warnings.filterwarnings("ignore", message="Convergence was not reached", category=UserWarning)
+        L = np.asarray(control.place(A.T, C.T, list(poles)), dtype=float).T
     if not np.all(np.isfinite(L)):
         raise ValueError(f"pole placement of the observer at {list(poles)} gave a non-finite gain")
+    got = np.sort_complex(np.linalg.eigvals(A - L @ C))
+    want = np.sort_complex(np.asarray(poles, dtype=complex))
+    if np.max(np.abs(got - want)) > 1e-6 * np.max(np.abs(want)):
+        raise ValueError(f"pole placement of the observer at {list(poles)} reached {got.tolist()} only")
     return L
 
 

@@ -1,0 +1,238 @@
+"""Output feedback: the Luenberger observer of ``controller.estimator = "observer"`` (docs/equations.md §10).
+
+The estimation error of a linear plant equal to the nominal model obeys
+``e' = (A - L C) e`` whatever the controller does, so it is compared with
+``expm((A - L C) t) e(0)`` (exact up to the integrators' tolerance); under a
+drive disturbance the observer does not know, the steady error is
+``Im(G(jω) e^{jωt}) d`` with ``G = (jω - (A - L C))^-1 B``; the linearized
+loop with the observer has the state feedback's and the observer's poles
+(separation principle).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from spa_mj import plant
+from spa_mj.assemble import assemble, make_controller
+from spa_mj.controllers import CONTROLLERS
+from spa_mj.engines import simulate
+from spa_mj.linearize import build_report
+from spa_mj.linearize.observed import closed_loop_observed
+from spa_mj.observer import C_MEASURED, Observed, euler_factor, lqe_gain, noise_input, place_gain
+from spa_mj.scenario import ScenarioError, load_scenario
+
+ENGAGED = Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml"
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+#: x0 with velocities the observer does not know (x̂(0) = [0.5, 0, 0, 0]): e(0) = [0, 0.5, 0, 2].
+X0_MOVING = "sim.x0=[0.5, 0.5, 0.0, 2.0]"
+
+
+def _sc(*sets, path=None):
+    return load_scenario(path, ["controller.estimator=observer", *sets])
+
+
+def _estimation_error(rec, ctrl):
+    return rec.x - rec.z[:, ctrl.x_hat_slice]
+
+
+# ------------------------------------------------------------------ the object
+
+
+def test_observed_wraps_every_kind_and_reads_only_the_angles():
+    for kind in CONTROLLERS.kinds():
+        src = ENGAGED if kind in ("spa", "full_rbf") else None
+        sc = _sc(f"controller.kind={kind}", X0_MOVING, path=src)
+        ctrl = make_controller(sc)
+        plain = make_controller(sc.replace(controller=type(sc.controller)(
+            **{**sc.controller.__dict__, "estimator": "state"})))
+        assert isinstance(ctrl, Observed) and not isinstance(plain, Observed)
+        assert ctrl.name == kind and ctrl.n_z == plain.n_z + 4 and ctrl.n_adaptive == plain.n_adaptive
+        z0 = ctrl.initial_state()
+        # x̂(0): the angles of sim.x0, zero velocities; the inner state as the inner controller starts it
+        np.testing.assert_array_equal(z0[ctrl.x_hat_slice], [0.5, 0.0, 0.0, 0.0])
+        np.testing.assert_array_equal(z0[: plain.n_z], plain.initial_state())
+        # evaluate reads θ2 and θ1 of x only; the inner controller is evaluated at x̂
+        x = np.array([0.4, 0.5, 1.7, 2.0])
+        junk = np.array([0.4, -1e3, 1.7, 5e4])
+        u, zdot = ctrl.evaluate(0.3, x, z0)
+        u2, zdot2 = ctrl.evaluate(0.3, junk, z0)
+        assert u == u2 and np.array_equal(zdot, zdot2)
+        u_in, zdot_in = plain.evaluate(0.3, z0[ctrl.x_hat_slice], z0[: plain.n_z])
+        assert u == u_in and np.array_equal(zdot[: plain.n_z], zdot_in)
+        xh = z0[ctrl.x_hat_slice]
+        want = ctrl.A @ xh + ctrl.B * u + ctrl.L @ (C_MEASURED @ x - C_MEASURED @ xh)
+        np.testing.assert_allclose(zdot[ctrl.x_hat_slice], want, rtol=1e-13, atol=1e-9)
+
+
+def test_observer_feeds_the_clipped_torque_when_the_motor_saturates():
+    sc = _sc("controller.kind=lqr", "plant.torque_limit=2.0")
+    ctrl = make_controller(sc)
+    z0 = ctrl.initial_state()
+    x = np.array([0.5, 0.0, 0.0, 0.0])
+    u, zdot = ctrl.evaluate(0.0, x, z0)
+    assert abs(u) > 2.0  # the LQR asks for more than the limit at x0 = [0.5, 0, 0, 0]
+    xh = z0[ctrl.x_hat_slice]
+    want = ctrl.A @ xh + ctrl.B * np.sign(u) * 2.0 + ctrl.L @ (C_MEASURED @ (x - xh))
+    np.testing.assert_allclose(zdot, want, rtol=1e-13)
+
+
+def test_gains_place_the_poles_and_observability_is_checked():
+    A = plant.state_matrices(plant.PAPER)[0]
+    poles = (-100.0, -120.0, -140.0, -160.0)
+    L = place_gain(A, C_MEASURED, poles)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(A - L @ C_MEASURED).real), np.sort(poles), rtol=1e-9)
+    # far poles: SciPy's iteration stops early, the poles are placed all the same (and checked)
+    fast = (-2500.0, -3000.0, -3500.0, -4000.0)
+    Lf = place_gain(A, C_MEASURED, fast)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(A - Lf @ C_MEASURED).real), np.sort(fast), rtol=1e-9)
+    # the Kalman gain stabilizes and its poles are the returned ones
+    Lk, E = lqe_gain(A, noise_input(plant.PAPER), C_MEASURED, np.diag([1e-6, 1e-4]), np.diag([2e-10, 2e-10]))
+    got = np.linalg.eigvals(A - Lk @ C_MEASURED)
+    assert np.all(got.real < 0)
+    np.testing.assert_allclose(np.sort_complex(got), np.sort_complex(E), rtol=1e-9)
+    # velocities alone cannot give the rigid-body position: not observable, one clear error
+    C_vel = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    with pytest.raises(ValueError, match="not observable.*rank 3 < 4"):
+        place_gain(A, C_vel, poles)
+
+
+def test_validation_refuses_bad_observer_keys():
+    with pytest.raises(ScenarioError, match="observer_poles must be four distinct"):
+        _sc("controller.observer_poles=[-100, -100, -140, -160]")
+    with pytest.raises(ScenarioError, match=r"observer_poles entry 1: must be in \[-1e\+06, 0\)"):
+        _sc("controller.observer_poles=[-100, 0, -140, -160]")
+    with pytest.raises(ScenarioError, match="observer_noise entry 2"):
+        _sc("controller.observer_gain=lqe", "controller.observer_noise=[1e-6, 1e-4, 0, 2e-10]")
+    with pytest.raises(ScenarioError, match="estimator must be one of 'state', 'observer'"):
+        load_scenario(None, ["controller.estimator=kalman"])
+
+
+def test_sampled_mode_refuses_poles_forward_euler_cannot_converge():
+    sampled = ("sim.engine=mujoco", "sim.control_mode=sampled", "sim.control_period=0.001")
+    sc = _sc(*sampled)  # the defaults: T max|λ| = 0.16, |1 + λT| <= 0.9
+    assert euler_factor(np.linalg.eigvals(make_controller(sc).M), 1e-3) == pytest.approx(0.9)
+    # -2000 1/s is the boundary |1 + λT| = 1 at T = 1 ms: refused there and beyond, one line
+    for poles in ("[-100, -120, -140, -2000]", "[-2500, -3000, -3500, -4000]"):
+        with pytest.raises(ScenarioError, match=r"forward Euler at the control rate gives max \|1 \+ λ T\|") as exc:
+            _sc(*sampled, f"controller.observer_poles={poles}")
+        assert "\n" not in str(exc.value)
+    _sc(*sampled, "controller.observer_poles=[-100, -120, -140, -1900]")  # |1 + λT| = 0.9: accepted
+    # continuous mode has no such bound (the engines' own integrators carry x̂)
+    _sc("controller.observer_poles=[-2500, -3000, -3500, -4000]")
+
+
+# ------------------------------------------------------- the estimation error
+
+
+def _closed_form_check(rec, ctrl, e0, rtol):
+    e = _estimation_error(rec, ctrl)
+    want = np.array([expm(ctrl.M * t) @ e0 for t in rec.t])
+    scale = np.abs(e0).max()
+    err = np.abs(e - want).max() / scale
+    assert err < rtol, f"max |e - expm((A - LC) t) e0| / max|e0| = {err:.3g}"
+    return e, want
+
+
+@pytest.mark.parametrize("kind,gain", [("lqr", "place"), ("pid", "place"), ("lqr", "lqe")])
+def test_estimation_error_is_expm_of_a_minus_lc_analytic(kind, gain):
+    """Linear plant = nominal, no disturbance: e(t) = expm((A - L C) t) e(0) to the solver's tolerance."""
+    sc = _sc(f"controller.kind={kind}", f"controller.observer_gain={gain}", X0_MOVING, "disturbance.kind=none",
+             "sim.t_final=0.2", "sim.t_steady=0.1", "sim.record_dt=0.001")
+    a = assemble(sc)
+    rec = simulate(a)
+    assert not rec.diverged
+    e0 = np.array([0.0, 0.5, 0.0, 2.0])
+    e, _ = _closed_form_check(rec, a.controller, e0, rtol=1e-8)  # measured 2.5e-10 (lqr, place)
+    # and it decays at the designed rate: by t = 0.2 s at least the slowest pole's exp(λ t) (times the
+    # eigenvector conditioning, which the closed form carries)
+    slowest = np.max(np.linalg.eigvals(a.controller.M).real)
+    assert np.abs(e[-1]).max() < np.abs(e0).max() * 1e3 * np.exp(slowest * rec.t[-1])
+
+
+def test_estimation_error_is_expm_of_a_minus_lc_mujoco():
+    """The same on MuJoCo (Python callbacks: the observer has no compiled kernel; RK4 at h = 2e-5 s)."""
+    sc = _sc("controller.kind=lqr", X0_MOVING, "disturbance.kind=none", "sim.engine=mujoco",
+             "sim.t_final=0.1", "sim.t_steady=0.05", "sim.record_dt=0.001")
+    a = assemble(sc)
+    rec = simulate(a)
+    assert not rec.diverged
+    assert rec.extra["callbacks"] == "python"
+    assert "no native kernel for the controller class Observed" in rec.extra["callbacks_fallback"]
+    _closed_form_check(rec, a.controller, np.array([0.0, 0.5, 0.0, 2.0]), rtol=1e-10)  # measured 5.3e-13
+
+
+def test_unknown_drive_disturbance_biases_the_estimate_by_its_frequency_response():
+    """d = A_d sin(ω t) on the drive, unknown to the observer: e -> Im(G(jω) e^{jωt}) A_d, G = (jω - M)^-1 B."""
+    sc = _sc("controller.kind=lqr", "disturbance.kind=sine", "disturbance.on=drive", "disturbance.amplitude=1.0",
+             "disturbance.frequency=3.0", "sim.t_final=0.6", "sim.t_steady=0.3")
+    a = assemble(sc)
+    rec = simulate(a)
+    ctrl = a.controller
+    w = 3.0
+    G = np.linalg.solve(1j * w * np.eye(4) - ctrl.M, ctrl.B)
+    keep = rec.t >= 0.3  # exp(-100 * 0.3) ~ 1e-13: the initial error is gone
+    want = np.imag(G[None, :] * np.exp(1j * w * rec.t[keep])[:, None])
+    e = _estimation_error(rec, ctrl)[keep]
+    np.testing.assert_allclose(e, want, rtol=0, atol=1e-6 * np.abs(G).max())
+    # the drive-velocity bias dominates: |G_4| rad/s per N m, the number docs/equations.md §10 quotes
+    assert np.argmax(np.abs(G)) == 3 and 30.0 < abs(G[3]) < 45.0
+
+
+# -------------------------------------------------------------- SPA tracks
+
+
+def _rms_ss(rec, t_steady):
+    m = rec.t >= t_steady
+    return float(np.sqrt(np.mean(rec.e[m] ** 2)))
+
+
+@pytest.mark.parametrize("engine,t_final", [("analytic", 2.0), pytest.param("mujoco", 1.0, marks=pytest.mark.slow)])
+def test_spa_with_the_observer_tracks_like_state_feedback(engine, t_final):
+    """SPA (engaged preset), unknown initial velocities, no disturbance: once the observer has
+    converged (its slowest pole, 100 1/s, is 30 times the Hurwitz roots' 3 1/s) SPA tracks as with
+    the state. Bound: the steady rms within 2x of the state-feedback run's (measured: within 3%)."""
+    sets = (X0_MOVING, "disturbance.kind=none", f"sim.engine={engine}", f"sim.t_final={t_final}",
+            f"sim.t_steady={t_final / 2}")
+    rms = {}
+    for est in ("state", "observer"):
+        rec = simulate(assemble(load_scenario(ENGAGED, [f"controller.estimator={est}", *sets])))
+        assert not rec.diverged
+        rms[est] = _rms_ss(rec, t_final / 2)
+    assert rms["observer"] <= 2.0 * rms["state"], rms
+
+
+# ------------------------------------------------------ linearize: separation
+
+
+@pytest.mark.parametrize("kind,gain", [("lqr", "place"), ("lqr", "lqe"), ("spa", "place"), ("pid", "lqe")])
+def test_separation_principle(kind, gain):
+    sc = _sc(f"controller.kind={kind}", f"controller.observer_gain={gain}")
+    cl = closed_loop_observed(sc)
+    assert cl["controller"] == ("lqr" if kind == "lqr" else "ideal")
+    assert len(cl["poles"]) == 8 and cl["nominal_equals_plant"]
+    assert cl["max_rel_pole_error"] < 1e-8, cl
+
+
+def test_linearize_reports_the_observer_only_when_asked():
+    assert "observer" not in build_report(load_scenario(None, ["controller.kind=lqr"])).to_json()
+    rep = build_report(_sc("controller.kind=lqr", "sim.engine=mujoco", "sim.control_mode=sampled"))
+    doc = rep.to_json()
+    ob = doc["observer"]
+    assert ob["available"] and ob["gain"] == "place" and ob["observability_rank"] == 4
+    assert ob["max_pole_error"] < 1e-6
+    assert sorted(p[0] for p in ob["poles_achieved"]) == pytest.approx([-160.0, -140.0, -120.0, -100.0])
+    assert ob["sampled"]["euler_factor"] == pytest.approx(0.9)
+    assert ob["sampled"]["max_abs_lambda_T"] == pytest.approx(0.16)
+    text = rep.to_text()
+    assert "observer poles designed: -160, -140, -120, -100" in text
+    assert "closed loop, lqr at the estimate" in text
+    docs = (DOCS / "linearize.md").read_text(encoding="utf-8")
+    keys = set(ob) | set(ob["closed_loop"])
+    missing = sorted(k for k in keys if f"`{k}`" not in docs)
+    assert not missing and "`observer`" in docs, missing
