@@ -111,7 +111,13 @@ def _row(job, doc: dict | None = None, error: str | None = None) -> dict:
 
 
 def one_blas_thread():
-    """Context manager: the BLAS/LAPACK libraries on one thread inside (restored after)."""
+    """Context manager: the BLAS/LAPACK libraries on one thread inside (restored after).
+
+    threadpoolctl limits the libraries loaded when it is called, so NumPy's and
+    SciPy's (each wheel brings its own OpenBLAS) are loaded first.
+    """
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=1, user_api="blas")

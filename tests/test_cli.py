@@ -326,3 +326,27 @@ def test_blas_runs_on_one_thread_inside_a_command(monkeypatch):
                                                   if i["user_api"] == "blas"]) or 0)
     assert cli.main(["simulate"]) == 0
     assert seen and seen[0] and set(seen[0]) == {1}
+
+
+def test_simulate_in_a_fresh_process_gives_the_sweeps_bits(tmp_path):
+    """spa-mj simulate (a new process, BLAS not loaded before the command) and a sweep
+    point of the same scenario: the same metrics and trajectory, bit for bit. (With
+    OpenBLAS on two threads this scenario's rms error differs in its last digit.)"""
+    from spa_mj.sweep import run_sweep
+
+    keys = {"sim.t_final": "0.3", "sim.t_steady": "0.1", "plant.k": "10.0"}
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    sets = [a for k, v in keys.items() for a in ("--set", f"{k}={v}")]
+    p = subprocess.run([sys.executable, "-m", "spa_mj.cli", "simulate", *sets, "--no-plots", "--out", "one"],
+                       cwd=tmp_path, env=env, capture_output=True, timeout=120)
+    assert p.returncode == 0, p.stderr.decode()
+    f = tmp_path / "s.toml"
+    f.write_text('[set]\n"sim.t_final" = 0.3\n"sim.t_steady" = 0.1\n[grid]\n"plant.k" = [10.0]\n', encoding="utf-8")
+    row = run_sweep(f, tmp_path / "study", executor="serial", quiet=True)[0]
+    one = json.loads((tmp_path / "one" / "metrics.json").read_text(encoding="utf-8"))
+    pt = json.loads((tmp_path / "study" / row["folder"] / "metrics.json").read_text(encoding="utf-8"))
+    untimed = lambda d: {k: v for k, v in d.items() if not k.endswith("time_s")}  # noqa: E731
+    assert untimed(one) == untimed(pt) and one["rms_error_ss"] is not None
+    with np.load(tmp_path / "one" / "trajectory.npz") as a, np.load(tmp_path / "study" / row["folder"] /
+                                                                     "trajectory.npz") as b:
+        assert all(np.array_equal(a[k], b[k], equal_nan=True) for k in a.files)
