@@ -52,7 +52,7 @@ from pathlib import Path
 
 from .design import MAX_POINTS, MAX_SEED, _show, grid_points, random_points
 from .errors import ScenarioError
-from .executors import METRIC_COLUMNS, ExecutorError, _execute, _run_one, execute, open_dask
+from .executors import METRIC_COLUMNS, ExecutorError, _execute, execute, open_dask
 from .folders import read_manifest, study_folder, write_text_atomic
 from .progress import Progress
 from .stats import study_stats
@@ -64,7 +64,6 @@ _TOP = ("base", "set", "grid", "random")
 STAT_METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy")
 """The metrics summarised under ``stats`` in ``summary.json`` (and ``saturated_fraction``
 when the runs' metrics hold it)."""
-_ = _run_one  # re-exported for callers of the former private name
 
 
 def point_id(scenario) -> str:
