@@ -21,7 +21,8 @@ def pyplot():
 
 
 def plot_run(record, out_dir: str | Path, title: str | None = None) -> list[Path]:
-    """Write ``tracking.png`` (x1 with xd, and the error), ``control.png`` (u) and,
+    """Write ``tracking.png`` (x1 with xd, and the error), ``control.png`` (the applied u;
+    with a torque limit also the commanded one and the limit) and,
     for adaptive controllers, ``adaptive.png`` (the adaptive state and hᵀh).
 
     Returns the paths written.
@@ -56,7 +57,16 @@ def _plot_run(record, out: Path, title: str | None) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 3.2))
-    ax.plot(t, record.u, "r-", lw=1.0)
+    limit = float(getattr(record, "torque_limit", 0.0))
+    if limit > 0.0:  # the commanded torque beside the applied one; the axis shows the limit's neighbourhood
+        ax.plot(t, record.commanded, "-", color="0.6", lw=0.8, label="commanded $u$")
+        ax.plot(t, record.u, "r-", lw=1.0, label="applied (clipped)")
+        ax.axhline(limit, color="k", ls=":", lw=0.8)
+        ax.axhline(-limit, color="k", ls=":", lw=0.8)
+        ax.set_ylim(-2.5 * limit, 2.5 * limit)
+        ax.legend(loc="upper right", fontsize=8)
+    else:
+        ax.plot(t, record.u, "r-", lw=1.0)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("control input $u = T_d$ (N m)")
     ax.set_title(title, fontsize=10)

@@ -137,3 +137,17 @@ def test_saturation_metrics_from_their_definitions():
     assert m["max_abs_u_cmd"] == float(np.max(np.abs(r.u_cmd))) > 2.0
     dt = np.diff(r.t)
     assert m["control_energy"] == pytest.approx(float(np.sum(0.5 * (r.u[1:] ** 2 + r.u[:-1] ** 2) * dt)), rel=1e-12)
+
+
+def test_results_folder_keeps_applied_and_commanded(tmp_path):
+    from spa_mj.results import write_results
+
+    sc = on_mujoco(scenario("lqr", 2.0, "sensor.encoder_counts=1024", t_final=0.2), "Euler", 1e-5)
+    r = simulate(assemble(sc))
+    doc = write_results(r, sc, tmp_path, plots=True)
+    with np.load(tmp_path / "trajectory.npz") as z:
+        assert np.array_equal(z["u"], r.u) and np.array_equal(z["u_cmd"], r.u_cmd)
+        assert np.array_equal(z["x_measured"], r.x_measured) and not np.array_equal(z["x_measured"], z["x"])
+    assert doc["torque_limit"] == 2.0 and doc["max_abs_u"] <= 2.0 < doc["max_abs_u_cmd"]
+    assert doc["peak_abs_u"] == 2.0 and doc["peak_abs_u_cmd"] >= doc["max_abs_u_cmd"]
+    assert (tmp_path / "control.png").stat().st_size > 0
