@@ -180,3 +180,12 @@ def test_ideal_sensor_changes_nothing():
     exact = simulate(assemble(sampled(LQR, "sensor.encoder_counts=0", "sensor.noise_std=0")))
     assert np.array_equal(exact.x, base.x)
     assert dataclasses.asdict(assemble(sampled(LQR)).scenario.sensor)["velocity"] == "exact"
+
+
+def test_cli_refuses_a_continuous_delay_with_one_line_exit_2(tmp_path, capsys):
+    from spa_mj import cli
+
+    rc = cli.main(["simulate", "--set", "sensor.delay=3", "--out", str(tmp_path / "r"), "--no-plots"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "sensor.delay = 3 needs sim.control_mode = 'sampled'" in err[0]
+    assert not (tmp_path / "r").exists()
