@@ -18,8 +18,10 @@ white measurement noise on the two angles.
 :class:`Observed` is a :class:`~spa_mj.controllers.base.Controller`: its
 state is ``z = [z_inner..., x̂ (4)]``, so both engines integrate the observer
 with the controller's own state (the analytic engine in the ODE, MuJoCo in
-the motor's activation in continuous mode, forward Euler at the control
-rate in sampled mode). :func:`make_observed` is what the controller
+the motor's activation in continuous mode, the run loop's update at the
+control rate in sampled mode, where the observer is the exact zero-order-hold
+discretisation of the design so that this update lands on it).
+:func:`make_observed` is what the controller
 registry calls when a scenario asks for the observer
 (:func:`spa_mj.controllers.base.with_estimator`).
 """
@@ -44,6 +46,8 @@ __all__ = [
     "lqe_gain",
     "noise_input",
     "euler_factor",
+    "zoh",
+    "MAX_LAMBDA_T",
     "make_observed",
 ]
 
@@ -132,11 +136,31 @@ def lqe_gain(A, G, C, QN, RN) -> tuple[np.ndarray, np.ndarray]:
 def euler_factor(poles, T: float) -> float:
     """``max |1 + λ T|`` over ``poles`` (1/s) at control period ``T`` (s).
 
-    Forward Euler at the control rate maps an error mode ``e' = λ e`` to
-    ``e_{k+1} = (1 + λ T) e_k``: the sampled observer converges only when
-    this is < 1 (docs/equations.md §10).
+    What a forward-Euler observer at the control rate would do to an error
+    mode ``e' = λ e`` (``e_{k+1} = (1 + λ T) e_k``); reported for comparison
+    (docs/equations.md §10: the sampled observer is discretised exactly instead).
     """
     return float(max(abs(1.0 + complex(lam) * T) for lam in poles))
+
+
+#: Largest ``T·max|λ|`` accepted in sampled mode (docs/equations.md §10): beyond
+#: it the discrete poles ``exp(λ T)`` crowd the origin (``exp(-π) ≈ 0.04``, a
+#: near dead-beat observer) and the estimate follows the quantised samples.
+MAX_LAMBDA_T = math.pi
+
+
+def zoh(A, B, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation ``(Φ, Γ)`` of ``x' = A x + B u`` over ``T`` (s)."""
+    from scipy.linalg import expm
+
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float).reshape(-1, 1)
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * T)
+    return E[:n, :n], E[:n, n]
 
 
 class ObserverDesign:
@@ -160,6 +184,9 @@ class ObserverDesign:
         ``eig(A - L C)``.
     noise : tuple of 4 floats or None
         The lqe intensities (drive torque, load torque, θ2, θ1).
+    T, Phi, Gamma, L_d, poles_discrete : float, ndarray or None
+        Sampled mode only (:meth:`discretise`): control period (s), the exact
+        zero-order-hold model, the discrete gain and ``eig(Φ - L_d C)``.
     """
 
     def __init__(self, A, B, C, L, gain, poles_designed, noise=None):
@@ -171,6 +198,24 @@ class ObserverDesign:
         self.poles_designed = np.asarray(poles_designed, dtype=complex)
         self.poles_achieved = np.linalg.eigvals(self.A - self.L @ self.C)
         self.noise = noise
+        self.T = None
+        self.Phi = self.Gamma = self.L_d = self.poles_discrete = None
+
+    def discretise(self, T: float) -> "ObserverDesign":
+        """Add the sampled-mode observer at control period ``T`` (s) and return ``self``.
+
+        ``Φ, Γ`` are the exact zero-order-hold model and ``L_d`` places
+        ``eig(Φ - L_d C)`` at ``exp(λ T)`` for the continuous poles ``λ``
+        (:attr:`poles_achieved`), so that a held torque and samples every
+        ``T`` give ``e_{k+1} = (Φ - L_d C) e_k``: the continuous design's decay
+        per period, exactly.
+        """
+        self.T = float(T)
+        self.Phi, self.Gamma = zoh(self.A, self.B, self.T)
+        target = np.exp(self.poles_achieved * self.T)
+        self.L_d = place_gain(self.Phi, self.C, target)
+        self.poles_discrete = np.linalg.eigvals(self.Phi - self.L_d @ self.C)
+        return self
 
     @property
     def error_matrix(self) -> np.ndarray:
@@ -223,6 +268,12 @@ class Observed(Controller):
         ``x̂(0)``, rad and rad/s.
     torque_limit : float, optional
         N m, > 0; None (the default) for no clip.
+    discrete : ObserverDesign, optional
+        Sampled mode: a design after :meth:`ObserverDesign.discretise`. The
+        estimate then follows the exact discrete observer
+        ``x̂_{k+1} = Φ x̂_k + Γ u_k + L_d (y_k - C x̂_k)``, returned as
+        ``x̂' = (x̂_{k+1} - x̂_k)/T`` so that the run loop's update
+        ``z + T z'`` at the control rate lands on it.
 
     Attributes
     ----------
@@ -232,7 +283,7 @@ class Observed(Controller):
         Where ``x̂`` sits in ``z``.
     """
 
-    def __init__(self, inner: Controller, L, A, B, x_hat0, torque_limit: float | None = None):
+    def __init__(self, inner: Controller, L, A, B, x_hat0, torque_limit: float | None = None, discrete=None):
         super().__init__(inner.surface)
         self.inner = inner
         self.name = inner.name
@@ -247,6 +298,12 @@ class Observed(Controller):
         self.x_hat0 = np.array(x_hat0, dtype=float).reshape(4)
         self.torque_limit = None if not torque_limit else float(torque_limit)
         self._y = np.zeros(2)
+        self.T = None
+        if discrete is not None:
+            self.T = float(discrete.T)
+            self.L_d = np.array(discrete.L_d, dtype=float)
+            self.Gamma = np.array(discrete.Gamma, dtype=float).reshape(4)
+            self.M_d = np.array(discrete.Phi, dtype=float) - self.L_d @ C_MEASURED  # x̂_{k+1} = M_d x̂ + Γ u + L_d y
 
     def initial_state(self) -> np.ndarray:
         return np.concatenate([np.asarray(self.inner.initial_state(), dtype=float), self.x_hat0])
@@ -266,7 +323,10 @@ class Observed(Controller):
         y = self._y
         y[0] = x[0]
         y[1] = x[2]
-        xhdot = self.M @ xh + self.B * ua + self.L @ y
+        if self.T is None:
+            xhdot = self.M @ xh + self.B * ua + self.L @ y
+        else:
+            xhdot = (self.M_d @ xh + self.Gamma * ua + self.L_d @ y - xh) / self.T
         if self.n_inner == 0:
             return u, xhdot
         out = np.empty(self.n_z)
@@ -288,21 +348,21 @@ class Observed(Controller):
         return self.inner.diagnostics(t, xh, z_in)
 
 
-def _control_period_check(sc, poles) -> None:
-    """Sampled mode: refuse an observer that forward Euler at the control period cannot converge."""
+def _sampled_design(sc, d: ObserverDesign) -> ObserverDesign | None:
+    """Sampled mode: refuse poles beyond ``T·max|λ| = π``, else discretise ``d`` at the control period."""
     sim = sc.sim
     if getattr(sim, "control_mode", "continuous") != "sampled":
-        return
+        return None
     T = float(sim.control_period)
-    rho = euler_factor(poles, T)
-    if not rho < 1.0:
-        fastest = max(abs(complex(v)) for v in poles)
+    fastest = float(np.max(np.abs(d.poles_achieved)))
+    if not fastest * T <= MAX_LAMBDA_T:
         raise ScenarioError(
             f"controller.estimator = 'observer' in sampled mode: the observer poles (fastest |λ| = "
-            f"{fastest:.4g} 1/s) are too fast for sim.control_period = {T:g} s: forward Euler at the control "
-            f"rate gives max |1 + λ T| = {rho:.4g} >= 1, so the estimate diverges (docs/equations.md §10); "
-            f"use poles with |1 + λ T| < 1, i.e. real poles in (-{2.0 / T:.4g}, 0) 1/s"
+            f"{fastest:.4g} 1/s) are too fast for sim.control_period = {T:g} s: T·max|λ| = {fastest * T:.3g} "
+            f"> π, a dead-beat observer that follows every sample (docs/equations.md §10); use poles "
+            f"with |λ| <= {MAX_LAMBDA_T / T:.4g} 1/s"
         )
+    return d.discretise(T)
 
 
 def make_observed(sc, inner: Controller) -> Observed:
@@ -318,11 +378,15 @@ def make_observed(sc, inner: Controller) -> Observed:
     ValueError
         The nominal model is not observable from the angles, or no gain (a bad input at validation).
     spa_mj.errors.ScenarioError
-        Sampled mode with poles forward Euler at the control period cannot converge.
+        Sampled mode with ``sim.control_period · max|λ| > π``.
+
+    In sampled mode the observer is the exact discretisation of the design at
+    ``sim.control_period`` (:meth:`ObserverDesign.discretise`).
     """
     cfg = sc.controller
     d = design(sc.nominal, cfg)
-    _control_period_check(sc, d.poles_achieved)
+    sampled = _sampled_design(sc, d)
     x0 = np.asarray(sc.sim.x0, dtype=float)
     limit = float(getattr(sc.plant, "torque_limit", 0.0) or 0.0)
-    return Observed(inner, d.L, d.A, d.B, (x0[0], 0.0, x0[2], 0.0), torque_limit=limit if limit > 0.0 else None)
+    return Observed(inner, d.L, d.A, d.B, (x0[0], 0.0, x0[2], 0.0), torque_limit=limit if limit > 0.0 else None,
+                    discrete=sampled)

@@ -113,18 +113,40 @@ def test_validation_refuses_bad_observer_keys():
         load_scenario(None, ["controller.estimator=kalman"])
 
 
-def test_sampled_mode_refuses_poles_forward_euler_cannot_converge():
+def test_sampled_mode_refuses_observer_poles_beyond_pi_over_the_period():
     sampled = ("sim.engine=mujoco", "sim.control_mode=sampled", "sim.control_period=0.001")
-    sc = _sc(*sampled)  # the defaults: T max|λ| = 0.16, |1 + λT| <= 0.9
-    assert euler_factor(np.linalg.eigvals(make_controller(sc).M), 1e-3) == pytest.approx(0.9)
-    # -2000 1/s is the boundary |1 + λT| = 1 at T = 1 ms: refused there and beyond, one line
-    for poles in ("[-100, -120, -140, -2000]", "[-2500, -3000, -3500, -4000]"):
-        with pytest.raises(ScenarioError, match=r"forward Euler at the control rate gives max \|1 \+ λ T\|") as exc:
-            _sc(*sampled, f"controller.observer_poles={poles}")
-        assert "\n" not in str(exc.value)
-    _sc(*sampled, "controller.observer_poles=[-100, -120, -140, -1900]")  # |1 + λT| = 0.9: accepted
+    ctrl = make_controller(_sc(*sampled))  # the defaults: T max|λ| = 0.16
+    assert ctrl.T == 0.001
+    # -3200 1/s at T = 1 ms is T·|λ| = 3.2 > π: refused, one line
+    with pytest.raises(ScenarioError, match=r"T·max\|λ\| = 3.2 > π") as exc:
+        _sc(*sampled, "controller.observer_poles=[-100, -120, -140, -3200]")
+    assert "\n" not in str(exc.value)
+    _sc(*sampled, "controller.observer_poles=[-100, -120, -140, -3100]")  # 3.1 <= π: accepted
     # continuous mode has no such bound (the engines' own integrators carry x̂)
-    _sc("controller.observer_poles=[-2500, -3000, -3500, -4000]")
+    assert make_controller(_sc("controller.observer_poles=[-2500, -3000, -3500, -4000]")).T is None
+    # forward Euler at the control rate would not converge here; the exact discretisation does
+    assert euler_factor([-2500.0], 1e-3) == pytest.approx(1.5)
+
+
+@pytest.mark.parametrize("poles", ["[-100, -120, -140, -160]", "[-1000, -1200, -1400, -1600]"])
+def test_sampled_estimation_error_is_the_discrete_observer_power(poles):
+    """Sampled mode (MuJoCo, T = 1 ms, zero-order hold): e_k = (Φ - L_d C)^k e0, whose eigenvalues are
+    exp(λ T) of the continuous design, exactly: the plant under a held torque is the ZOH model."""
+    sc = _sc("controller.kind=lqr", X0_MOVING, "disturbance.kind=none", "sim.engine=mujoco",
+             "sim.control_mode=sampled", "sim.control_period=0.001", f"controller.observer_poles={poles}",
+             "sim.t_final=0.05", "sim.t_steady=0.025", "sim.record_dt=0.001")
+    a = assemble(sc)
+    rec = simulate(a)
+    ctrl = a.controller
+    assert not rec.diverged
+    Md = ctrl.M_d
+    want_poles = np.exp(np.linalg.eigvals(ctrl.M) * 1e-3)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(Md)), np.sort_complex(want_poles), rtol=1e-7)
+    e0 = np.array([0.0, 0.5, 0.0, 2.0])
+    e = _estimation_error(rec, ctrl)
+    want = np.array([np.linalg.matrix_power(Md, k) @ e0 for k in range(rec.t.size)])
+    err = np.abs(e - want).max() / np.abs(e0).max()
+    assert err < 1e-8, err
 
 
 # ------------------------------------------------------- the estimation error
@@ -229,10 +251,13 @@ def test_linearize_reports_the_observer_only_when_asked():
     assert sorted(p[0] for p in ob["poles_achieved"]) == pytest.approx([-160.0, -140.0, -120.0, -100.0])
     assert ob["sampled"]["euler_factor"] == pytest.approx(0.9)
     assert ob["sampled"]["max_abs_lambda_T"] == pytest.approx(0.16)
+    got = sorted(p[0] for p in ob["sampled"]["poles_discrete"])
+    assert got == pytest.approx(sorted(np.exp(np.array([-160.0, -140.0, -120.0, -100.0]) * 1e-3)), rel=1e-9)
+    assert ob["sampled"]["max_discrete_pole_error"] < 1e-9
     text = rep.to_text()
     assert "observer poles designed: -160, -140, -120, -100" in text
     assert "closed loop, lqr at the estimate" in text
     docs = (DOCS / "linearize.md").read_text(encoding="utf-8")
-    keys = set(ob) | set(ob["closed_loop"])
+    keys = set(ob) | set(ob["closed_loop"]) | set(ob["sampled"])
     missing = sorted(k for k in keys if f"`{k}`" not in docs)
     assert not missing and "`observer`" in docs, missing

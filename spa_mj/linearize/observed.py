@@ -44,11 +44,14 @@ def observer_check(scenario) -> dict:
         matching), ``plant_poles`` (``eig(A)`` of the nominal model), ``noise``
         (lqe: drive torque, load torque, θ2, θ1 intensities; else None),
         ``sampled`` (sampled mode: ``control_period``, ``max_abs_lambda_T``,
-        ``euler_factor`` = ``max |1 + λ T|``; else None) and ``closed_loop``
+        ``max_lambda_T_allowed``, ``euler_factor`` = ``max |1 + λ T|`` and, when
+        allowed, the exact discrete observer ``L_d``, ``poles_discrete``,
+        ``poles_discrete_expected`` = ``exp(λ T)``, ``max_discrete_pole_error``;
+        else None) and ``closed_loop``
         (:func:`closed_loop_observed`). When the observer cannot be built:
         ``available: false`` and ``reason``.
     """
-    from ..observer import euler_factor
+    from ..observer import MAX_LAMBDA_T, euler_factor
 
     try:
         d, C = _design(scenario)
@@ -71,11 +74,16 @@ def observer_check(scenario) -> dict:
     sim = scenario.sim
     if sim.control_mode == "sampled":
         T = float(sim.control_period)
-        out["sampled"] = {
-            "control_period": T,
-            "max_abs_lambda_T": float(np.max(np.abs(d.poles_achieved)) * T),
-            "euler_factor": euler_factor(d.poles_achieved, T),
-        }
+        fastest = float(np.max(np.abs(d.poles_achieved)))
+        entry = {"control_period": T, "max_abs_lambda_T": fastest * T,
+                 "max_lambda_T_allowed": MAX_LAMBDA_T, "euler_factor": euler_factor(d.poles_achieved, T)}
+        if fastest * T <= MAX_LAMBDA_T:
+            d.discretise(T)
+            expected = np.exp(d.poles_achieved * T)
+            entry.update(L_d=d.L_d.tolist(), poles_discrete=pairs(d.poles_discrete),
+                         poles_discrete_expected=pairs(expected),
+                         max_discrete_pole_error=match_poles(d.poles_discrete, expected))
+        out["sampled"] = entry
     out["closed_loop"] = closed_loop_observed(scenario)
     return out
 
@@ -111,7 +119,8 @@ def observed_controller(scenario, inner_kind: str | None = None, eps: float | No
         new = IdealConfig(eps=e, **common)
     else:
         raise ValueError(f"inner_kind must be 'lqr' or 'ideal', got {kind!r}")
-    sc = scenario.replace(controller=new)
+    # the continuous loop: in sampled mode the run's observer is its discretisation (observer_check)
+    sc = scenario.replace(controller=new, sim=dataclasses.replace(scenario.sim, control_mode="continuous"))
     ctrl = make_controller(sc, SineReference(0.0, scenario.reference.frequency))
     return ctrl, kind, e
 

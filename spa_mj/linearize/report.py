@@ -368,8 +368,12 @@ def _observer_text(ob: dict) -> list[str]:
     ]
     sm = ob.get("sampled")
     if sm:
-        lines.append(f"  sampled at T = {sm['control_period']:g} s: max |lambda| T = {sm['max_abs_lambda_T']:.3g}, "
-                     f"forward Euler max |1 + lambda T| = {sm['euler_factor']:.3g}")
+        lines.append(f"  sampled at T = {sm['control_period']:g} s: max |lambda| T = {sm['max_abs_lambda_T']:.3g} "
+                     f"(allowed <= {sm['max_lambda_T_allowed']:.4g}; forward Euler would give max |1 + lambda T| = "
+                     f"{sm['euler_factor']:.3g})")
+        if "poles_discrete" in sm:
+            lines.append("  exact discrete observer eig(Phi - L_d C): " + ", ".join(_fmt_c(z) for z in sm["poles_discrete"])
+                         + f"; max distance to exp(lambda T) {sm['max_discrete_pole_error']:.2e}")
     cl = ob["closed_loop"]
     lines.append(f"  closed loop, {cl['controller']} at the estimate: poles " + ", ".join(_fmt_c(z) for z in cl["poles"]))
     lines.append(f"  expected (separation: state feedback and observer poles): max pole distance "
