@@ -143,9 +143,10 @@ def euler_factor(poles, T: float) -> float:
     return float(max(abs(1.0 + complex(lam) * T) for lam in poles))
 
 
-#: Largest ``T·max|λ|`` accepted in sampled mode (docs/equations.md §10): beyond
-#: it the discrete poles ``exp(λ T)`` crowd the origin (``exp(-π) ≈ 0.04``, a
-#: near dead-beat observer) and the estimate follows the quantised samples.
+#: Largest ``T·max|λ|`` of placed poles accepted in sampled mode (docs/equations.md
+#: §10): beyond it the discrete poles ``exp(λ T)`` crowd the origin
+#: (``exp(-π) ≈ 0.04`` per period, a near dead-beat observer that follows the
+#: quantised samples), and a complex pole with ``|Im λ| T > π`` would alias.
 MAX_LAMBDA_T = math.pi
 
 
@@ -184,9 +185,13 @@ class ObserverDesign:
         ``eig(A - L C)``.
     noise : tuple of 4 floats or None
         The lqe intensities (drive torque, load torque, θ2, θ1).
-    T, Phi, Gamma, L_d, poles_discrete : float, ndarray or None
+    G : ndarray (4, 2) or None
+        lqe: the noise input (:func:`noise_input`).
+    T, Phi, Gamma, L_d, poles_discrete_designed, poles_discrete : float, ndarray or None
         Sampled mode only (:meth:`discretise`): control period (s), the exact
-        zero-order-hold model, the discrete gain and ``eig(Φ - L_d C)``.
+        zero-order-hold model, the discrete gain, the poles it was designed
+        for (``exp(λ T)``, or those ``control.dlqe`` returns) and
+        ``eig(Φ - L_d C)``.
     """
 
     def __init__(self, A, B, C, L, gain, poles_designed, noise=None):
@@ -198,22 +203,43 @@ class ObserverDesign:
         self.poles_designed = np.asarray(poles_designed, dtype=complex)
         self.poles_achieved = np.linalg.eigvals(self.A - self.L @ self.C)
         self.noise = noise
+        self.G = None
         self.T = None
-        self.Phi = self.Gamma = self.L_d = self.poles_discrete = None
+        self.Phi = self.Gamma = self.L_d = self.poles_discrete = self.poles_discrete_designed = None
 
     def discretise(self, T: float) -> "ObserverDesign":
         """Add the sampled-mode observer at control period ``T`` (s) and return ``self``.
 
-        ``Φ, Γ`` are the exact zero-order-hold model and ``L_d`` places
-        ``eig(Φ - L_d C)`` at ``exp(λ T)`` for the continuous poles ``λ``
-        (:attr:`poles_achieved`), so that a held torque and samples every
-        ``T`` give ``e_{k+1} = (Φ - L_d C) e_k``: the continuous design's decay
-        per period, exactly.
+        ``Φ, Γ`` are the exact zero-order-hold model. ``"place"``: ``L_d``
+        places ``eig(Φ - L_d C)`` at ``exp(λ T)`` for the designed poles
+        ``λ``, the continuous design's decay per period. ``"lqe"``: ``L_d`` is
+        the Kalman gain of the sampled system, ``control.dlqe(Φ, I, C, Qd, Rd)``
+        with the process noise integrated over the period (Van Loan,
+        ``Qd = ∫ e^{As} G QN Gᵀ e^{Aᵀs} ds``) and the angle noise averaged over
+        it (``Rd = RN / T``). Either way a held torque and samples every ``T``
+        give ``e_{k+1} = (Φ - L_d C) e_k`` exactly.
         """
-        self.T = float(T)
-        self.Phi, self.Gamma = zoh(self.A, self.B, self.T)
-        target = np.exp(self.poles_achieved * self.T)
-        self.L_d = place_gain(self.Phi, self.C, target)
+        import control
+        from scipy.linalg import expm
+
+        self.T = T = float(T)
+        self.Phi, self.Gamma = zoh(self.A, self.B, T)
+        if self.gain == "place":
+            self.poles_discrete_designed = np.exp(self.poles_designed * T)
+            self.L_d = place_gain(self.Phi, self.C, self.poles_discrete_designed)
+        else:
+            wd, wl, v2, v1 = self.noise
+            GQG = self.G @ np.diag([wd, wl]) @ self.G.T
+            n = self.A.shape[0]
+            F = expm(np.block([[-self.A, GQG], [np.zeros((n, n)), self.A.T]]) * T)
+            Qd = F[n:, n:].T @ F[:n, n:]
+            Qd = 0.5 * (Qd + Qd.T)
+            try:
+                L_d, _, E = control.dlqe(self.Phi, np.eye(n), self.C, Qd, np.diag([v2, v1]) / T)
+            except (ValueError, np.linalg.LinAlgError, ArithmeticError) as exc:
+                raise ValueError(f"control.dlqe found no Kalman gain for the sampled observer: {exc}") from None
+            self.L_d = np.asarray(L_d, dtype=float)
+            self.poles_discrete_designed = np.asarray(E, dtype=complex)
         self.poles_discrete = np.linalg.eigvals(self.Phi - self.L_d @ self.C)
         return self
 
@@ -237,8 +263,11 @@ def design(nominal: _plant.CMDParams, cfg) -> ObserverDesign:
         poles = tuple(float(v) for v in cfg.observer_poles)
         return ObserverDesign(A, B, C, place_gain(A, C, poles), "place", poles)
     wd, wl, v2, v1 = (float(v) for v in cfg.observer_noise)
-    L, E = lqe_gain(A, noise_input(nominal), C, np.diag([wd, wl]), np.diag([v2, v1]))
-    return ObserverDesign(A, B, C, L, "lqe", E, noise=(wd, wl, v2, v1))
+    G = noise_input(nominal)
+    L, E = lqe_gain(A, G, C, np.diag([wd, wl]), np.diag([v2, v1]))
+    d = ObserverDesign(A, B, C, L, "lqe", E, noise=(wd, wl, v2, v1))
+    d.G = G
+    return d
 
 
 class Observed(Controller):
@@ -294,7 +323,7 @@ class Observed(Controller):
         self.L = np.array(L, dtype=float).reshape(4, 2)
         self.A = np.array(A, dtype=float).reshape(4, 4)
         self.B = np.array(B, dtype=float).reshape(4)
-        self.M = self.A - self.L @ C_MEASURED  # x̂' = M x̂ + B u + L y
+        self.M = self.A - self.L @ C_MEASURED  # e' = M e
         self.x_hat0 = np.array(x_hat0, dtype=float).reshape(4)
         self.torque_limit = None if not torque_limit else float(torque_limit)
         self._y = np.zeros(2)
@@ -303,7 +332,8 @@ class Observed(Controller):
             self.T = float(discrete.T)
             self.L_d = np.array(discrete.L_d, dtype=float)
             self.Gamma = np.array(discrete.Gamma, dtype=float).reshape(4)
-            self.M_d = np.array(discrete.Phi, dtype=float) - self.L_d @ C_MEASURED  # x̂_{k+1} = M_d x̂ + Γ u + L_d y
+            self.Phi = np.array(discrete.Phi, dtype=float)
+            self.M_d = self.Phi - self.L_d @ C_MEASURED  # e_{k+1} = M_d e_k
 
     def initial_state(self) -> np.ndarray:
         return np.concatenate([np.asarray(self.inner.initial_state(), dtype=float), self.x_hat0])
@@ -320,13 +350,13 @@ class Observed(Controller):
         lim = self.torque_limit
         if lim is not None and not -lim <= u <= lim:
             ua = math.copysign(lim, u) if u == u else u
-        y = self._y
-        y[0] = x[0]
-        y[1] = x[2]
+        innov = self._y  # y - C x̂, formed first: L is large (1e8 for the default Kalman gain)
+        innov[0] = x[0] - xh[0]
+        innov[1] = x[2] - xh[2]
         if self.T is None:
-            xhdot = self.M @ xh + self.B * ua + self.L @ y
+            xhdot = self.A @ xh + self.B * ua + self.L @ innov
         else:
-            xhdot = (self.M_d @ xh + self.Gamma * ua + self.L_d @ y - xh) / self.T
+            xhdot = (self.Phi @ xh + self.Gamma * ua + self.L_d @ innov - xh) / self.T
         if self.n_inner == 0:
             return u, xhdot
         out = np.empty(self.n_z)
@@ -349,18 +379,18 @@ class Observed(Controller):
 
 
 def _sampled_design(sc, d: ObserverDesign) -> ObserverDesign | None:
-    """Sampled mode: refuse poles beyond ``T·max|λ| = π``, else discretise ``d`` at the control period."""
+    """Sampled mode: ``d`` discretised at the control period (placed poles beyond ``T·|λ| = π`` refused)."""
     sim = sc.sim
     if getattr(sim, "control_mode", "continuous") != "sampled":
         return None
     T = float(sim.control_period)
-    fastest = float(np.max(np.abs(d.poles_achieved)))
-    if not fastest * T <= MAX_LAMBDA_T:
+    fastest = float(np.max(np.abs(d.poles_designed)))
+    if d.gain == "place" and not fastest * T <= MAX_LAMBDA_T:
         raise ScenarioError(
-            f"controller.estimator = 'observer' in sampled mode: the observer poles (fastest |λ| = "
-            f"{fastest:.4g} 1/s) are too fast for sim.control_period = {T:g} s: T·max|λ| = {fastest * T:.3g} "
-            f"> π, a dead-beat observer that follows every sample (docs/equations.md §10); use poles "
-            f"with |λ| <= {MAX_LAMBDA_T / T:.4g} 1/s"
+            f"controller.observer_poles in sampled mode: the fastest pole, |λ| = {fastest:.4g} 1/s, is too fast "
+            f"for sim.control_period = {T:g} s: T·max|λ| = {fastest * T:.3g} > π, so exp(λ T) is a near dead-beat "
+            f"observer that follows every sample (docs/equations.md §10); use poles with |λ| <= "
+            f"{MAX_LAMBDA_T / T:.4g} 1/s"
         )
     return d.discretise(T)
 
@@ -378,7 +408,8 @@ def make_observed(sc, inner: Controller) -> Observed:
     ValueError
         The nominal model is not observable from the angles, or no gain (a bad input at validation).
     spa_mj.errors.ScenarioError
-        Sampled mode with ``sim.control_period · max|λ| > π``.
+        Sampled mode with ``observer_gain = "place"`` and
+        ``sim.control_period · max|λ| > π``.
 
     In sampled mode the observer is the exact discretisation of the design at
     ``sim.control_period`` (:meth:`ObserverDesign.discretise`).

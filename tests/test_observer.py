@@ -114,8 +114,9 @@ def test_validation_refuses_bad_observer_keys():
 
 
 def test_sampled_mode_refuses_observer_poles_beyond_pi_over_the_period():
-    sampled = ("sim.engine=mujoco", "sim.control_mode=sampled", "sim.control_period=0.001")
-    ctrl = make_controller(_sc(*sampled))  # the defaults: T max|λ| = 0.16
+    sampled = ("sim.engine=mujoco", "sim.control_mode=sampled", "sim.control_period=0.001",
+               "controller.observer_gain=place")
+    ctrl = make_controller(_sc(*sampled))  # the default poles: T max|λ| = 0.16
     assert ctrl.T == 0.001
     # -3200 1/s at T = 1 ms is T·|λ| = 3.2 > π: refused, one line
     with pytest.raises(ScenarioError, match=r"T·max\|λ\| = 3.2 > π") as exc:
@@ -123,25 +124,33 @@ def test_sampled_mode_refuses_observer_poles_beyond_pi_over_the_period():
     assert "\n" not in str(exc.value)
     _sc(*sampled, "controller.observer_poles=[-100, -120, -140, -3100]")  # 3.1 <= π: accepted
     # continuous mode has no such bound (the engines' own integrators carry x̂)
-    assert make_controller(_sc("controller.observer_poles=[-2500, -3000, -3500, -4000]")).T is None
+    assert make_controller(_sc("controller.observer_gain=place",
+                               "controller.observer_poles=[-2500, -3000, -3500, -4000]")).T is None
+    # the Kalman gain has no such bound: the sampled filter is control.dlqe's for the sampled system
+    assert make_controller(_sc(*sampled[:3])).T == 0.001
     # forward Euler at the control rate would not converge here; the exact discretisation does
     assert euler_factor([-2500.0], 1e-3) == pytest.approx(1.5)
 
 
-@pytest.mark.parametrize("poles", ["[-100, -120, -140, -160]", "[-1000, -1200, -1400, -1600]"])
-def test_sampled_estimation_error_is_the_discrete_observer_power(poles):
-    """Sampled mode (MuJoCo, T = 1 ms, zero-order hold): e_k = (Φ - L_d C)^k e0, whose eigenvalues are
-    exp(λ T) of the continuous design, exactly: the plant under a held torque is the ZOH model."""
+@pytest.mark.parametrize("gain", ["controller.observer_poles=[-100, -120, -140, -160]",
+                                  "controller.observer_poles=[-1000, -1200, -1400, -1600]", "lqe"])
+def test_sampled_estimation_error_is_the_discrete_observer_power(gain):
+    """Sampled mode (MuJoCo, T = 1 ms, zero-order hold): e_k = (Φ - L_d C)^k e0 exactly, since the plant
+    under a held torque is the ZOH model; placed poles land at exp(λ T) of the continuous design."""
+    sets = ("controller.observer_gain=lqe",) if gain == "lqe" else ("controller.observer_gain=place", gain)
     sc = _sc("controller.kind=lqr", X0_MOVING, "disturbance.kind=none", "sim.engine=mujoco",
-             "sim.control_mode=sampled", "sim.control_period=0.001", f"controller.observer_poles={poles}",
+             "sim.control_mode=sampled", "sim.control_period=0.001", *sets,
              "sim.t_final=0.05", "sim.t_steady=0.025", "sim.record_dt=0.001")
     a = assemble(sc)
     rec = simulate(a)
     ctrl = a.controller
     assert not rec.diverged
     Md = ctrl.M_d
-    want_poles = np.exp(np.linalg.eigvals(ctrl.M) * 1e-3)
-    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(Md)), np.sort_complex(want_poles), rtol=1e-7)
+    if gain != "lqe":
+        want_poles = np.exp(np.linalg.eigvals(ctrl.M) * 1e-3)
+        np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(Md)), np.sort_complex(want_poles), rtol=1e-7)
+    else:  # the sampled Kalman filter is stable and near the continuous one's poles mapped by exp(λ T)
+        assert np.max(np.abs(np.linalg.eigvals(Md))) < 1.0
     e0 = np.array([0.0, 0.5, 0.0, 2.0])
     e = _estimation_error(rec, ctrl)
     want = np.array([np.linalg.matrix_power(Md, k) @ e0 for k in range(rec.t.size)])
@@ -161,6 +170,13 @@ def _closed_form_check(rec, ctrl, e0, rtol):
     return e, want
 
 
+#: Bounds on max|e - expm((A - LC) t) e0| / max|e0|. place: measured 2.5e-10 (analytic, rtol 1e-8) and
+#: 5.3e-13 (MuJoCo). lqe (the default Kalman gain): its drive-side error mode decays at 9.1e3 1/s, and
+#: the integrators' own error on it sets the figure, measured 3.8e-8 on both engines (1.6e-10 on the
+#: analytic engine at rtol 1e-11: the closed form itself agrees with an eigen-decomposition to 1e-14).
+TOL = {("analytic", "place"): 1e-8, ("analytic", "lqe"): 1e-6, ("mujoco", "place"): 1e-10, ("mujoco", "lqe"): 1e-6}
+
+
 @pytest.mark.parametrize("kind,gain", [("lqr", "place"), ("pid", "place"), ("lqr", "lqe")])
 def test_estimation_error_is_expm_of_a_minus_lc_analytic(kind, gain):
     """Linear plant = nominal, no disturbance: e(t) = expm((A - L C) t) e(0) to the solver's tolerance."""
@@ -170,29 +186,30 @@ def test_estimation_error_is_expm_of_a_minus_lc_analytic(kind, gain):
     rec = simulate(a)
     assert not rec.diverged
     e0 = np.array([0.0, 0.5, 0.0, 2.0])
-    e, _ = _closed_form_check(rec, a.controller, e0, rtol=1e-8)  # measured 2.5e-10 (lqr, place)
+    e, _ = _closed_form_check(rec, a.controller, e0, rtol=TOL["analytic", gain])
     # and it decays at the designed rate: by t = 0.2 s at least the slowest pole's exp(λ t) (times the
     # eigenvector conditioning, which the closed form carries)
     slowest = np.max(np.linalg.eigvals(a.controller.M).real)
     assert np.abs(e[-1]).max() < np.abs(e0).max() * 1e3 * np.exp(slowest * rec.t[-1])
 
 
-def test_estimation_error_is_expm_of_a_minus_lc_mujoco():
+@pytest.mark.parametrize("gain", ["place", "lqe"])
+def test_estimation_error_is_expm_of_a_minus_lc_mujoco(gain):
     """The same on MuJoCo (Python callbacks: the observer has no compiled kernel; RK4 at h = 2e-5 s)."""
-    sc = _sc("controller.kind=lqr", X0_MOVING, "disturbance.kind=none", "sim.engine=mujoco",
-             "sim.t_final=0.1", "sim.t_steady=0.05", "sim.record_dt=0.001")
+    sc = _sc("controller.kind=lqr", f"controller.observer_gain={gain}", X0_MOVING, "disturbance.kind=none",
+             "sim.engine=mujoco", "sim.t_final=0.1", "sim.t_steady=0.05", "sim.record_dt=0.001")
     a = assemble(sc)
     rec = simulate(a)
     assert not rec.diverged
     assert rec.extra["callbacks"] == "python"
     assert "no native kernel for the controller class Observed" in rec.extra["callbacks_fallback"]
-    _closed_form_check(rec, a.controller, np.array([0.0, 0.5, 0.0, 2.0]), rtol=1e-10)  # measured 5.3e-13
+    _closed_form_check(rec, a.controller, np.array([0.0, 0.5, 0.0, 2.0]), rtol=TOL["mujoco", gain])
 
 
 def test_unknown_drive_disturbance_biases_the_estimate_by_its_frequency_response():
     """d = A_d sin(ω t) on the drive, unknown to the observer: e -> Im(G(jω) e^{jωt}) A_d, G = (jω - M)^-1 B."""
-    sc = _sc("controller.kind=lqr", "disturbance.kind=sine", "disturbance.on=drive", "disturbance.amplitude=1.0",
-             "disturbance.frequency=3.0", "sim.t_final=0.6", "sim.t_steady=0.3")
+    sc = _sc("controller.kind=lqr", "controller.observer_gain=place", "disturbance.kind=sine", "disturbance.on=drive",
+             "disturbance.amplitude=1.0", "disturbance.frequency=3.0", "sim.t_final=0.6", "sim.t_steady=0.3")
     a = assemble(sc)
     rec = simulate(a)
     ctrl = a.controller
@@ -204,6 +221,11 @@ def test_unknown_drive_disturbance_biases_the_estimate_by_its_frequency_response
     np.testing.assert_allclose(e, want, rtol=0, atol=1e-6 * np.abs(G).max())
     # the drive-velocity bias dominates: |G_4| rad/s per N m, the number docs/equations.md §10 quotes
     assert np.argmax(np.abs(G)) == 3 and 30.0 < abs(G[3]) < 45.0
+    # the default Kalman gain puts the drive side near 1.3e4 rad/s: 150 times less bias at 1 rad/s
+    kf = make_controller(_sc("controller.kind=lqr"))
+    G1 = np.abs(np.linalg.solve(1j * np.eye(4) - kf.M, kf.B))
+    G1_place = np.abs(np.linalg.solve(1j * np.eye(4) - ctrl.M, ctrl.B))
+    assert G1[3] < G1_place[3] / 100
 
 
 # -------------------------------------------------------------- SPA tracks
@@ -243,7 +265,13 @@ def test_separation_principle(kind, gain):
 
 def test_linearize_reports_the_observer_only_when_asked():
     assert "observer" not in build_report(load_scenario(None, ["controller.kind=lqr"])).to_json()
-    rep = build_report(_sc("controller.kind=lqr", "sim.engine=mujoco", "sim.control_mode=sampled"))
+    lqe = build_report(_sc("controller.kind=lqr", "sim.engine=mujoco", "sim.control_mode=sampled")).to_json()
+    ob = lqe["observer"]
+    assert ob["gain"] == "lqe" and ob["noise"] == [1.0, 1e-4, 2e-10, 2e-10]
+    assert ob["sampled"]["max_lambda_T_allowed"] is None and ob["sampled"]["max_discrete_pole_error"] < 1e-9
+    assert ob["closed_loop"]["max_rel_pole_error"] < 1e-8
+    rep = build_report(_sc("controller.kind=lqr", "controller.observer_gain=place", "sim.engine=mujoco",
+                           "sim.control_mode=sampled"))
     doc = rep.to_json()
     ob = doc["observer"]
     assert ob["available"] and ob["gain"] == "place" and ob["observability_rank"] == 4

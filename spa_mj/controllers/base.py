@@ -52,17 +52,21 @@ EMPTY = np.zeros(0)
 #: Bound on each of c1, c2, c3.
 C_BOUND = 1e6
 
-#: Default observer poles, 1/s (docs/equations.md §10: about twice the fastest
-#: pole of the default LQR loop, |λ| ≈ 51 rad/s, and three times the plant's
-#: torsional mode, |λ| ≈ 35.6 rad/s; T·max|λ| = 0.16 at the default 1 ms
+#: Poles of ``observer_gain = "place"``, 1/s (docs/equations.md §10: about twice
+#: the fastest pole of the default LQR loop, |λ| ≈ 51 rad/s, and three times the
+#: plant's torsional mode, |λ| ≈ 35.6 rad/s; T·max|λ| = 0.16 at the default 1 ms
 #: control period of sampled mode).
 DEFAULT_OBSERVER_POLES = (-100.0, -120.0, -140.0, -160.0)
 
-#: Default noise intensities of ``observer_gain = "lqe"``: white torque noise on
-#: the drive and on the load, (N m)^2 s, and white noise on the measured θ2 and
-#: θ1, rad^2 s (docs/equations.md §10: the angles' intensity is the quantisation
-#: noise of a 4096-count encoder read every 1 ms, (2π/4096)²/12 · 1e-3 s).
-DEFAULT_OBSERVER_NOISE = (1e-6, 1e-4, 2e-10, 2e-10)
+#: Noise intensities of ``observer_gain = "lqe"`` (the default gain): white torque
+#: noise on the drive and on the load, (N m)^2 s, and white noise on the measured
+#: θ2 and θ1, rad^2 s (docs/equations.md §10). The angles' intensity is the
+#: quantisation noise of a 4096-count encoder read every 1 ms,
+#: (2π/4096)²/12 · 1e-3 s; the drive carries the unknown torque (the paper's
+#: disturbance acts there), the load 1e4 times less, which puts the filter's
+#: drive-side bandwidth near (W/(Jd² V))^(1/4) ≈ 1.3e4 rad/s and its load side
+#: near 44 rad/s.
+DEFAULT_OBSERVER_NOISE = (1.0, 1e-4, 2e-10, 2e-10)
 
 #: Bound on |observer pole|, 1/s.
 OBSERVER_POLE_BOUND = 1e6
@@ -133,9 +137,9 @@ class ControllerConfig(Section):
             "observer on the nominal model reconstructs x from the measured θ2 and θ1; docs/equations.md §10)",
     )
     observer_gain: str = key(
-        "place",
-        Choice("place", "lqe"),
-        doc='observer gain L: "place" (poles observer_poles) or "lqe" (Kalman gain from observer_noise)',
+        "lqe",
+        Choice("lqe", "place"),
+        doc='observer gain L: "lqe" (Kalman gain from observer_noise) or "place" (poles observer_poles)',
     )
     observer_poles: tuple[float, float, float, float] = key(
         DEFAULT_OBSERVER_POLES,

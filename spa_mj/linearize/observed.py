@@ -44,9 +44,10 @@ def observer_check(scenario) -> dict:
         matching), ``plant_poles`` (``eig(A)`` of the nominal model), ``noise``
         (lqe: drive torque, load torque, θ2, θ1 intensities; else None),
         ``sampled`` (sampled mode: ``control_period``, ``max_abs_lambda_T``,
-        ``max_lambda_T_allowed``, ``euler_factor`` = ``max |1 + λ T|`` and, when
+        ``max_lambda_T_allowed`` (π for place, None for lqe), ``euler_factor`` = ``max |1 + λ T|`` and, when
         allowed, the exact discrete observer ``L_d``, ``poles_discrete``,
-        ``poles_discrete_expected`` = ``exp(λ T)``, ``max_discrete_pole_error``;
+        ``poles_discrete_designed`` (``exp(λ T)``, or the sampled Kalman
+        filter's), ``max_discrete_pole_error``;
         else None) and ``closed_loop``
         (:func:`closed_loop_observed`). When the observer cannot be built:
         ``available: false`` and ``reason``.
@@ -75,14 +76,14 @@ def observer_check(scenario) -> dict:
     if sim.control_mode == "sampled":
         T = float(sim.control_period)
         fastest = float(np.max(np.abs(d.poles_achieved)))
+        allowed = MAX_LAMBDA_T if d.gain == "place" else None
         entry = {"control_period": T, "max_abs_lambda_T": fastest * T,
-                 "max_lambda_T_allowed": MAX_LAMBDA_T, "euler_factor": euler_factor(d.poles_achieved, T)}
-        if fastest * T <= MAX_LAMBDA_T:
+                 "max_lambda_T_allowed": allowed, "euler_factor": euler_factor(d.poles_achieved, T)}
+        if allowed is None or fastest * T <= allowed:
             d.discretise(T)
-            expected = np.exp(d.poles_achieved * T)
             entry.update(L_d=d.L_d.tolist(), poles_discrete=pairs(d.poles_discrete),
-                         poles_discrete_expected=pairs(expected),
-                         max_discrete_pole_error=match_poles(d.poles_discrete, expected))
+                         poles_discrete_designed=pairs(d.poles_discrete_designed),
+                         max_discrete_pole_error=match_poles(d.poles_discrete, d.poles_discrete_designed))
         out["sampled"] = entry
     out["closed_loop"] = closed_loop_observed(scenario)
     return out

@@ -368,12 +368,13 @@ def _observer_text(ob: dict) -> list[str]:
     ]
     sm = ob.get("sampled")
     if sm:
+        allowed = sm["max_lambda_T_allowed"]
+        bound = f"allowed <= {allowed:.4g}; " if allowed is not None else ""
         lines.append(f"  sampled at T = {sm['control_period']:g} s: max |lambda| T = {sm['max_abs_lambda_T']:.3g} "
-                     f"(allowed <= {sm['max_lambda_T_allowed']:.4g}; forward Euler would give max |1 + lambda T| = "
-                     f"{sm['euler_factor']:.3g})")
+                     f"({bound}forward Euler would give max |1 + lambda T| = {sm['euler_factor']:.3g})")
         if "poles_discrete" in sm:
             lines.append("  exact discrete observer eig(Phi - L_d C): " + ", ".join(_fmt_c(z) for z in sm["poles_discrete"])
-                         + f"; max distance to exp(lambda T) {sm['max_discrete_pole_error']:.2e}")
+                         + f"; max distance to the designed ones {sm['max_discrete_pole_error']:.2e}")
     cl = ob["closed_loop"]
     lines.append(f"  closed loop, {cl['controller']} at the estimate: poles " + ", ".join(_fmt_c(z) for z in cl["poles"]))
     lines.append(f"  expected (separation: state feedback and observer poles): max pole distance "
