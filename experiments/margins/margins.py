@@ -8,7 +8,9 @@ Each margin is one ``spa-mj margin ... --json --out OUT/<controller>-<name>``
 command (printed before it runs, and listed in OUT/margins.json with its
 result); ``--jobs N`` runs N of them at once (each is one process running its
 evaluations one after the other). ``--only spa,lqr`` and ``--keys backlash``
-select a subset. The table (markdown) is written to OUT/table.md and printed.
+select a subset; a later invocation into the same OUT replaces the cells it
+reruns and keeps the others. The table (markdown) is written to OUT/table.md
+and printed.
 
 The criterion, for every margin: the steady rms tracking error
 ``rms_error_ss`` over [3, 6.142] s of experiments/margins/run1_mujoco.toml
@@ -49,10 +51,22 @@ KEYS = {
                        "sampled control period (s)"),
 }
 
+#: (controller, name) -> (LO,HI, tolerance): wider ranges where the default one all passed (lqr; spa's drive
+#: friction) and a finer one where its LO already failed (spa's control period: 0.36 rad at 1e-4 s).
+RANGES = {
+    ("lqr", "backlash"): ("0,0.5", "0.01"),
+    ("lqr", "drive_friction"): ("0,10", "0.25"),
+    ("lqr", "load_friction"): ("0,10", "0.25"),
+    ("lqr", "k_softer"): ("0.5,8.45", "0.1"),
+    ("spa", "drive_friction"): ("0,10", "0.25"),
+    ("spa", "control_period"): ("2e-5,1e-4", "2e-5"),
+}
+
 
 def command(controller: str, name: str, out: Path) -> list[str]:
     """The ``spa-mj margin`` command of one table cell."""
     key, rng, tol, direction, sets, _ = KEYS[name]
+    rng, tol = RANGES.get((controller, name), (rng, tol))
     argv = ["spa-mj", "margin", SCENARIO, "--key", key, "--metric", METRIC, "--limit", LIMIT,
             f"--range={rng}", "--tol", tol, "--coarse", COARSE, "--direction", direction]
     for s in sets:
@@ -80,8 +94,12 @@ def cell(res: dict) -> str:
     d = res["result"]
     if d["margin"] is None:
         first = d["evaluations"][0]
-        m = "n/a" if first["metric"] is None else f"{first['metric']:.3g} rad"
-        return f"none ({first['status']}, {m} at {first['value']:g})"
+        m = first["status"] if first["metric"] is None else f"{first['metric']:.3g} rad"
+        text = f"none ({m} already at {first['value']:g})"
+        passing = [e["value"] for e in d["evaluations"] if e["pass"]]
+        if passing:
+            text += f"; not monotone: passes at {', '.join(f'{v:g}' for v in passing)}"
+        return text
     rel = "<=" if d["direction"] == "down" else ">="
     if d["all_pass"]:
         return f"{rel} {d['margin']:.4g} (range end)"
@@ -107,18 +125,29 @@ def main(argv=None) -> int:
         print(shlex.join(cmds[cn]), flush=True)
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = dict(zip(cells, pool.map(lambda cn: _run(cmds[cn]), cells), strict=True))
+    done = out / "margins.json"
+    if done.is_file():  # cells of an earlier invocation that this one did not rerun
+        for old in json.loads(done.read_text(encoding="utf-8")):
+            cn = (old.pop("controller"), old.pop("name"))
+            if cn not in results and cn[0] in CONTROLLERS and cn[1] in KEYS:
+                results[cn] = old
+    controllers = [c for c in CONTROLLERS if any(k[0] == c for k in results)]
+    names = [n for n in KEYS if any(k[1] == n for k in results)]
+    cells = [(c, n) for c in controllers for n in names if (c, n) in results]
     doc = [{"controller": c, "name": n, **results[(c, n)]} for c, n in cells]
-    (out / "margins.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    done.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     head = "| controller | " + " | ".join(KEYS[n][5] for n in names) + " |"
     lines = [head, "|" + "---|" * (len(names) + 1)]
     for c in controllers:
-        lines.append(f"| {c} | " + " | ".join(cell(results[(c, n)]) for n in names) + " |")
+        lines.append(f"| {c} | " + " | ".join(cell(results[(c, n)]) if (c, n) in results else "" for n in names)
+                     + " |")
     table = "\n".join(lines) + "\n"
     (out / "table.md").write_text(table, encoding="utf-8")
     print(table)
     for c, n in cells:
         r = results[(c, n)]
-        print(f"{c:9s} {n:15s} {r['wall_s']:7.1f} s  {len(r.get('result', {}).get('evaluations', []))} runs")
+        print(f"{c:9s} {n:15s} {r['wall_s']:7.1f} s  {len(r.get('result', {}).get('evaluations', []))} runs   "
+              f"{r['command']}")
     return 0 if all("result" in r for r in results.values()) else 1
 
 
