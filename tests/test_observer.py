@@ -11,6 +11,7 @@ loop with the observer has the state feedback's and the observer's poles
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -49,8 +50,7 @@ def test_observed_wraps_every_kind_and_reads_only_the_angles():
         src = ENGAGED if kind in ("spa", "full_rbf") else None
         sc = _sc(f"controller.kind={kind}", X0_MOVING, path=src)
         ctrl = make_controller(sc)
-        plain = make_controller(sc.replace(controller=type(sc.controller)(
-            **{**sc.controller.__dict__, "estimator": "state"})))
+        plain = make_controller(sc.replace(controller=dataclasses.replace(sc.controller, estimator="state")))
         assert isinstance(ctrl, Observed) and not isinstance(plain, Observed)
         assert ctrl.name == kind and ctrl.n_z == plain.n_z + 4 and ctrl.n_adaptive == plain.n_adaptive
         z0 = ctrl.initial_state()
