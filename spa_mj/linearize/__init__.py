@@ -4,7 +4,8 @@
 at an operating point (default ``x = 0``, ``u = 0``) three ways and compares
 them, checks MuJoCo's discrete-time step against ``control.c2d``, the Hurwitz
 property of ``λ³ + c3 λ² + c2 λ + c1`` and the closed loop under the ideal
-controller. docs/linearize.md describes every check and every key of the
+controller (and, with ``controller.estimator = "observer"``, the observer and
+the loop with it). docs/linearize.md describes every check and every key of the
 report. The rooms:
 
 :mod:`~spa_mj.linearize.numerics`
@@ -16,6 +17,9 @@ report. The rooms:
     ``mjd_transitionFD`` against ``c2d`` and the exact semi-implicit map;
 :mod:`~spa_mj.linearize.closed_loop`
     Hurwitz check, ideal closed loop, caveats;
+:mod:`~spa_mj.linearize.observed`
+    the observer of ``controller.estimator = "observer"`` beside the plant,
+    and the loop it closes (separation principle);
 :mod:`~spa_mj.linearize.report`
     :class:`LinearizationReport` with ``to_json()`` / ``to_text()``;
 :mod:`~spa_mj.linearize.command`
@@ -27,6 +31,7 @@ from __future__ import annotations
 from .closed_loop import caveats, closed_loop_ideal, hurwitz_check, hurwitz_roots, ideal_controller, ideal_eps
 from .command import bode_figure, main
 from .discrete import EXPECTED_ORDER, ORDER_TIMESTEPS, mujoco_transition, semi_implicit_map, transition_check
+from .observed import closed_loop_observed, observed_controller, observer_check
 from .numerics import (
     REL_ERROR_DEFINITION,
     STATE_NAMES,
@@ -63,6 +68,9 @@ __all__ = [
     "ideal_controller",
     "closed_loop_ideal",
     "caveats",
+    "observer_check",
+    "observed_controller",
+    "closed_loop_observed",
     "SCHEMA",
     "ROUTES",
     "OperatingPoint",
