@@ -47,6 +47,7 @@ KEYS = {
     "drive_friction": ("plant.drive_friction", "0,2", "0.05", "up", [], "drive Coulomb friction (N m)"),
     "load_friction": ("plant.load_friction", "0,2", "0.05", "up", [], "load Coulomb friction (N m)"),
     "k_softer": ("plant.k", "2,8.45", "0.1", "down", ["nominal.k=8.45"], "softest plant k, nominal 8.45 (N m/rad)"),
+    "k_stiffer": ("plant.k", "8.45,30", "0.25", "up", ["nominal.k=8.45"], "stiffest plant k, nominal 8.45 (N m/rad)"),
     "control_period": ("sim.control_period", "1e-4,2e-2", "5e-4", "up", ["sim.control_mode=sampled"],
                        "sampled control period (s)"),
 }
