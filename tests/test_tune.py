@@ -102,11 +102,14 @@ def test_resume_adds_trials_and_equals_one_invocation(tmp_path, capsys):
 
 
 def test_two_workers_deterministic(tmp_path, capsys):
-    """A batch of 2 trials evaluated in 2 processes, told in trial order: the same trials.csv twice."""
+    """A batch of 2 trials evaluated in 2 processes, told in trial order: the same trials.csv
+    twice, and the same as the batches run serially in this process (one BLAS thread per run)."""
     tune = _write(tmp_path, PID)
     for name in ("a", "b"):
         assert cli.main(["tune", str(tune), "--trials", "4", "--out", str(tmp_path / name), "--workers", "2"]) == 0
-    assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
+    assert cli.main(["tune", str(tune), "--trials", "4", "--out", str(tmp_path / "c"), "--workers", "2",
+                     "--executor", "serial"]) == 0
+    assert _rows(tmp_path / "a") == _rows(tmp_path / "b") == _rows(tmp_path / "c")
 
 
 def test_failed_trial_scores_inf(tmp_path, capsys):
