@@ -236,3 +236,41 @@ def test_trial_left_running_is_finished_next_time(tmp_path, capsys):
     assert [r["state"] for r in rows] == ["COMPLETE"] * 3
     assert [float(r["reference.amplitude"]) for r in rows[:2]] == left
     assert all(math.isfinite(float(r["value"])) for r in rows)
+
+
+@pytest.mark.slow
+def test_mujoco_variants_threads_and_best_variant_reruns_exactly(tmp_path, capsys):
+    """MuJoCo with drive friction and backlash (what only that engine runs), two variants, the
+    threads executor: a variant of best.toml simulated alone gives its in-study figure bit for bit."""
+    import json
+
+    text = """
+seed = 0
+objective = {metric = "rms_error_ss", over = "cvar95"}
+[set]
+"sim.engine" = "mujoco"
+"sim.t_final" = 0.5
+"sim.t_steady" = 0.25
+"controller" = {kind = "lqr"}
+[variants]
+n = 2
+seed = 1
+"plant.backlash" = [0.0, 0.004]
+"plant.drive_friction" = [0.0, 0.05]
+[space]
+"controller.lqr_r" = {low = 0.01, high = 10.0, log = true}
+"""
+    out = tmp_path / "s"
+    assert cli.main(["tune", str(_write(tmp_path, text)), "--trials", "2", "--workers", "2", "--executor", "threads",
+                     "--out", str(out)]) == 0
+    rows = _rows(out)
+    best = min(rows, key=lambda r: float(r["value"]))
+    vals = [float(best["rms_error_ss[v0]"]), float(best["rms_error_ss[v1]"])]
+    assert float(best["value"]) == max(vals)  # CVaR95 of 2 values is the worse one
+    from spa_mj.tune.spec import load_tuning
+
+    var = load_tuning(tmp_path / "t.toml").variants[1]
+    sets = [x for k, v in var.items() for x in ("--set", f"{k}={v!r}")]
+    assert cli.main(["simulate", str(out / "best.toml"), *sets, "--out", str(tmp_path / "v1"), "--no-plots"]) == 0
+    doc = json.loads((tmp_path / "v1" / "metrics.json").read_text(encoding="utf-8"))
+    assert doc["rms_error_ss"] == vals[1] and doc["engine"] == "mujoco"
