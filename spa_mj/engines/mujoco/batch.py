@@ -56,7 +56,6 @@ measures 2 threads against 1 (docs/engines.md).
 
 from __future__ import annotations
 
-import queue
 import threading
 import time
 from contextlib import contextmanager
@@ -65,8 +64,9 @@ import mujoco
 import numpy as np
 
 from .. import EngineError, require_supported
+from ..outcome import FP_RAISE
 from .callbacks import callbacks, hold_callbacks
-from .engine import build_point, run_point, simulate
+from .engine import build_point, end_point, run_point, simulate, start_point
 from .natcallbacks import NativeCallbacks, choose, native_module
 
 __all__ = ["run_batch", "iter_batch", "group_key", "WAVE_PER_WORKER"]
@@ -129,8 +129,8 @@ def iter_batch(assemblies, workers: int = 2):
 
     A point that raises (e.g. a model MuJoCo refuses) is yielded with its
     exception and the others go on; a diverged run is a record. Closing the
-    generator early, or an interrupt in the consuming thread, stops the
-    threads at their next grid point and restores the hooks.
+    generator early, or an interrupt in the consuming thread, abandons the
+    runs at their next grid point and restores the hooks.
 
     Raises
     ------
@@ -181,7 +181,7 @@ def iter_batch(assemblies, workers: int = 2):
 
 
 def _wave(assemblies, members, workers, hold, refused):
-    """Compile the wave's points, install their shared hooks once, step them on threads."""
+    """Compile the wave's points, install their shared hooks once, step them together."""
     NativeError = native_module().NativeError
     built: dict = {}
     errors: list = []
@@ -229,175 +229,137 @@ def _layout(m) -> tuple:
 class _Lockstep:
     """The points of one wave, stepped together on a :class:`mujoco.batch.Batch`.
 
-    Every point runs its own record loop (:func:`~.engine.run_point`) in a
-    Python thread of its own, unchanged, except for how it steps: its
-    ``RunState.advance`` (:meth:`advance_for`) saves the point's ``MjData``
-    state (``mjSTATE_INTEGRATION``: time, ``qpos``, ``qvel``, ``act``, the
-    warm start, ``userdata`` with the native callbacks' parameters and
-    scratch, ...) into the point's row of the batch, waits while
-    :meth:`drive` steps every point that asked (one ``Batch.step`` per
-    distinct step count, on the batch's C++ threads, without the GIL), then
-    loads the row back into the ``MjData`` and MuJoCo's warning counters
-    with it. So the Python work of the record loop is the serial run's, on
-    the same ``MjData``; ``Batch.step`` is ``mj_step`` on the same state
-    (MuJoCo documents it bit-identical to a loop over one ``MjData`` per
-    simulation at any thread count). MuJoCo's warning messages, raised on
-    the batch's threads, are given to the points whose counters rose during
-    that call.
+    Every point's record loop is its step plan (:func:`~.engine.start_point`:
+    a generator that does all of the run's work but the stepping, on the
+    point's own ``MjData``). :meth:`run` resumes each plan until it asks for
+    ``n`` steps, saves the point's state (``mjSTATE_INTEGRATION``: time,
+    ``qpos``, ``qvel``, ``act``, the warm start, ``userdata`` with the native
+    callbacks' parameters and scratch, ...) into its row of the batch, steps
+    every waiting point at once (one ``Batch.step`` per distinct ``n``, on
+    the batch's C++ threads, without the GIL), loads each row back into its
+    ``MjData`` with MuJoCo's warning counters, and resumes the plans. So the
+    Python work is the serial run's, on the same ``MjData``, and the stepping
+    is ``mj_step`` on the same state (MuJoCo documents ``Batch.step``
+    bit-identical to a loop over one ``MjData`` per simulation at any thread
+    count). MuJoCo's warning messages, raised on the batch's threads, are
+    given to the points whose counters rose during that call.
     """
 
-    def __init__(self, points: list, nthread: int, logs: list, router: _ThreadLog):
+    def __init__(self, points: list, nthread: int, router: _ThreadLog):
         from mujoco.batch import Batch
 
-        self.points, self.logs, self.router = points, logs, router
+        self.points, self.router = points, router
         models = [p.m for p in points]
         self.batch = Batch(models[0], nsim=len(points), nthread=max(1, min(nthread, len(points))))
         if len(points) > 1:
             self.batch.set_models(models)
         self.state, self.warning = self.batch.state, self.batch.warning
-        self.cv = threading.Condition()
-        self.pending: dict[int, int] = {}
-        self.errors: dict[int, str] = {}
-        self.active = set(range(len(points)))
-        self.failure: str | None = None  # the driver stopped: every later step fails with this
+        self.logs: list[list[str]] = [[] for _ in points]
+        self.pending: dict[int, int] = {}  # simulation -> the steps its plan asked for
+        self.runs: list = [None] * len(points)
+        self.plans: list = [None] * len(points)
+        self.wall0 = [0.0] * len(points)
 
-    def advance_for(self, sim: int):
-        """The ``advance(nstep)`` of point ``sim``'s run."""
-        m, d = self.points[sim].m, self.points[sim].d
-        row, warning, cv = self.state[sim], self.warning[sim], self.cv
-        counters = list(enumerate(d.warning))
-
-        def advance(nstep: int) -> None:
-            mujoco.mj_getState(m, d, row, _SPEC)
-            with cv:
-                if self.failure is not None:
-                    raise EngineError(self.failure)
-                self.pending[sim] = int(nstep)
-                cv.notify_all()
-                while sim in self.pending and self.failure is None:
-                    cv.wait()
-                error = self.errors.pop(sim, self.failure)
-            if error is not None:  # the simulation kept its state from before the call
-                raise EngineError(f"MuJoCo raised while stepping: {error}")
-            mujoco.mj_setState(m, d, row, _SPEC)
-            if warning.any():
-                for w, stat in counters:
-                    stat.lastinfo, stat.number = int(warning[w, 0]), int(warning[w, 1])
-
-        return advance
-
-    def finished(self, sim: int) -> None:
-        with self.cv:
-            self.active.discard(sim)
-            self.pending.pop(sim, None)
-            self.cv.notify_all()
-
-    def drive(self) -> None:
-        """Step until every point has finished (in the batch's own Python thread)."""
+    def run(self):
+        """Step every point to its end; yield ``(sim, record, None)`` or ``(sim, None, exception)``."""
         from mujoco.batch import SimulationError
 
-        cv = self.cv
-        while True:
-            with cv:
-                while self.active and len(self.pending) < len(self.active):
-                    cv.wait()
-                if not self.active:
-                    return
+        outer = np.geterr()
+        with np.errstate(**FP_RAISE):
+            for sim, point in enumerate(self.points):
+                self.runs[sim], self.plans[sim] = start_point(point)
+                self.wall0[sim] = time.perf_counter()
+                yield from self._resume(sim, None, outer)
+            while self.pending:
                 groups: dict[int, list[int]] = {}
                 for sim in sorted(self.pending):
-                    groups.setdefault(self.pending[sim], []).append(sim)
-            for nstep, sims in groups.items():
-                ids = np.asarray(sims, dtype=np.int32)
-                before = self.warning[ids, :, 1].sum(axis=1)
-                seen = len(self.router.unrouted)
-                try:
-                    self.batch.step(ids, nstep=nstep)
-                except SimulationError as exc:
-                    for sim in exc.ids:
-                        self.errors[int(sim)] = self.batch.error(int(sim)) or str(exc)
-                messages = self.router.unrouted[seen:]
-                if messages:
-                    del self.router.unrouted[seen:]
-                    rose = [sims[j] for j in np.flatnonzero(self.warning[ids, :, 1].sum(axis=1) > before)]
-                    for sim in rose:
-                        self.logs[sim].extend(messages)
-                    if not rose:
-                        self.router.unrouted.extend(messages)
-            with cv:
-                for sims in groups.values():
+                    groups.setdefault(self.pending.pop(sim), []).append(sim)
+                for nstep, sims in groups.items():
+                    ids = np.asarray(sims, dtype=np.int32)
+                    before = self.warning[ids, :, 1].sum(axis=1)
+                    seen = len(self.router.unrouted)
+                    failed: dict[int, str] = {}
+                    try:
+                        self.batch.step(ids, nstep=nstep)
+                    except SimulationError as exc:  # those simulations kept their state
+                        failed = {int(i): self.batch.error(int(i)) or str(exc) for i in exc.ids}
+                    except Exception as exc:  # the call itself failed: every point of it
+                        failed = dict.fromkeys(sims, f"{type(exc).__name__}: {exc}")
+                    self._route(sims, ids, before, seen)
                     for sim in sims:
-                        self.pending.pop(sim, None)
-                cv.notify_all()
+                        if sim in failed:
+                            error = EngineError(f"MuJoCo raised while stepping: {failed[sim]}")
+                            yield from self._resume(sim, error, outer)
+                            continue
+                        point = self.points[sim]
+                        mujoco.mj_setState(point.m, point.d, self.state[sim], _SPEC)
+                        warning = self.warning[sim]
+                        if warning.any():
+                            for w, stat in enumerate(point.d.warning):
+                                stat.lastinfo, stat.number = int(warning[w, 0]), int(warning[w, 1])
+                        yield from self._resume(sim, None, outer)
+
+    def _resume(self, sim: int, error, outer):
+        """Run point ``sim``'s plan to its next request (``error``: thrown into it); at its end, its outcome."""
+        plan = self.plans[sim]
+        try:
+            nstep = next(plan) if error is None else plan.throw(error)
+        except StopIteration:
+            wall = time.perf_counter() - self.wall0[sim]
+            with np.errstate(**outer):
+                try:
+                    record = end_point(self.points[sim], self.runs[sim], self.logs[sim], wall)
+                except Exception as exc:
+                    yield sim, None, exc
+                else:
+                    yield sim, record, None
+            self._free(sim)
+            return
+        except Exception as exc:
+            self._free(sim)
+            yield sim, None, exc
+            return
+        point = self.points[sim]
+        mujoco.mj_getState(point.m, point.d, self.state[sim], _SPEC)
+        self.pending[sim] = int(nstep)
+
+    def _free(self, sim: int) -> None:
+        self.runs[sim] = self.plans[sim] = None
+
+    def _route(self, sims, ids, before, seen: int) -> None:
+        messages = self.router.unrouted[seen:]
+        if not messages:
+            return
+        del self.router.unrouted[seen:]
+        rose = [sims[j] for j in np.flatnonzero(self.warning[ids, :, 1].sum(axis=1) > before)]
+        for sim in rose:
+            self.logs[sim].extend(messages)
+        if not rose:
+            self.router.unrouted.extend(messages)
 
 
 def _step_wave(built: dict, workers: int, router: _ThreadLog):
-    """Step the built points together (:class:`_Lockstep`), ``workers`` MuJoCo threads; yield
+    """Step the built points together (:class:`_Lockstep`) on ``workers`` MuJoCo threads; yield
     their outcomes as they end. Points whose models cannot share a batch run one by one."""
-    if not built:
-        return
     parts: dict = {}
     for i, point in built.items():
         parts.setdefault(_layout(point.m), []).append(i)
     for members in parts.values():
-        yield from _lockstep(built, members, workers, router)
-
-
-def _lockstep(built: dict, members: list, workers: int, router: _ThreadLog):
-    logs: list[list[str]] = [[] for _ in members]
-    try:
-        lock = _Lockstep([built[i] for i in members], workers, logs, router)
-    except ValueError:  # models MuJoCo will not batch together: one after the other, with mj_step
-        for sim, i in enumerate(members):
-            try:
-                with router.route(logs[sim]):
-                    yield i, run_point(built[i], logs[sim]), None
-            except Exception as exc:
-                yield i, None, exc
-            finally:
-                built[i] = None
-        return
-    done: queue.SimpleQueue = queue.SimpleQueue()
-    cancel = threading.Event()
-
-    def work(sim: int, i: int):
         try:
-            done.put((i, run_point(built[i], logs[sim], cancel, advance=lock.advance_for(sim)), None))
-        except BaseException as exc:  # reported to the consuming thread
-            done.put((i, None, exc))
-        finally:
-            lock.finished(sim)
-            built[i] = None  # free the model and data
-
-    def drive():
-        try:
-            lock.drive()
-        except BaseException as exc:  # every run waiting now or later fails with it
-            with lock.cv:
-                lock.failure = f"the batch stopped stepping: {type(exc).__name__}: {exc}"
-                lock.pending.clear()
-                lock.cv.notify_all()
-
-    threads = [threading.Thread(target=work, args=(sim, i), name=f"spa-mj-batch-{sim}", daemon=True)
-               for sim, i in enumerate(members)]
-    driver = threading.Thread(target=drive, name="spa-mj-batch-driver", daemon=True)
-    driver.start()
-    for t in threads:
-        t.start()
-    try:
-        for _ in members:
-            while True:
+            lock = _Lockstep([built[i] for i in members], workers, router)
+        except ValueError:  # models MuJoCo will not batch together: one after the other, with mj_step
+            for i in members:
+                log: list[str] = []
                 try:
-                    item = done.get(timeout=0.25)
-                    break
-                except queue.Empty:
-                    if not any(t.is_alive() for t in threads) and done.empty():
-                        raise EngineError("the batch's worker threads ended before every point was run") from None
-            yield item
-    finally:
-        cancel.set()
-        for t in threads:
-            t.join()
-        driver.join()
+                    with router.route(log):
+                        yield i, run_point(built[i], log), None
+                except Exception as exc:
+                    yield i, None, exc
+                built[i] = None
+            continue
+        for sim, rec, exc in lock.run():
+            built[members[sim]] = None  # free the model and data
+            yield members[sim], rec, exc
 
 
 def run_batch(assemblies, workers: int = 2) -> list:

@@ -20,12 +20,12 @@ from ...record import Record, record_grid
 from .. import require_supported
 from ..outcome import FP_RAISE, Tape, finish
 from .callbacks import callbacks, log_text
-from .loops import RunState, run_continuous, run_sampled, warning_counts
+from .loops import RunState, continuous_plan, sampled_plan, step_serially, warning_counts
 from .model import build_spec, compile_spec, set_state
 from .natcallbacks import NativeCallbacks, choose, native_module
 from .pycallbacks import PythonCallbacks
 
-__all__ = ["simulate", "Point", "build_point", "run_point"]
+__all__ = ["simulate", "Point", "build_point", "run_point", "start_point", "end_point"]
 
 
 def simulate(assembly, callback_set=None, *, hold=None) -> Record:
@@ -162,8 +162,10 @@ def build_point(assembly, factory, fallback: str | None = None, *, t0: float | N
     return Point(assembly, m, d, cbs, sampled, xml, fallback, time.perf_counter() - t0)
 
 
-def run_point(point: Point, log: list, cancel=None, advance=None) -> Record:
+def run_point(point: Point, log: list, cancel=None) -> Record:
     """Step a built point with its hooks installed; return its record.
+
+    :func:`start_point`, :func:`~.loops.step_serially`, :func:`end_point`.
 
     Parameters
     ----------
@@ -173,32 +175,46 @@ def run_point(point: Point, log: list, cancel=None, advance=None) -> Record:
     cancel : threading.Event, optional
         Set by a batch being interrupted: the run raises
         :class:`~spa_mj.engines.mujoco.loops.RunCancelled` at its next grid point.
-    advance : callable (nstep) -> None, optional
-        How the loop steps ``point.d`` (default ``mujoco.mj_step``; a batch
-        steps it on ``mujoco.batch.Batch``, see :mod:`.batch`).
+    """
+    run, plan = start_point(point, cancel)
+    wall0 = time.perf_counter()
+    with np.errstate(**FP_RAISE):
+        step_serially(run, plan)
+    return end_point(point, run, log, time.perf_counter() - wall0)
+
+
+def start_point(point: Point, cancel=None):
+    """The initial state set and the run's step plan: ``(RunState, plan)``.
+
+    The plan (a generator, :mod:`.loops`) does every part of the run but
+    the stepping; it must be driven under ``np.errstate(**FP_RAISE)``.
     """
     assembly, m, d, cbs, sampled = point.assembly, point.m, point.d, point.cbs, point.sampled
     sim = assembly.sim
     ctrl = assembly.controller
-    h = float(sim.timestep)
     n_z = int(ctrl.n_z)
-    n_ctrl = int(round(sim.control_period / h)) if sampled else 0
     sensor = getattr(assembly, "sensor", None)
     tape = Tape(record_grid(sim.t_final, sim.record_dt), n_z, sim.divergence_bound, with_u=sampled,
                 with_measured=sampled and sensor is not None and not sensor.ideal)
     z0 = np.asarray(ctrl.initial_state(), dtype=float).reshape(n_z)
     run = RunState(m, d, cbs, assembly, tape, sampled, cancel)
-    if advance is not None:
-        run.advance = advance
     set_state(m, d, assembly.x0)
     d.time = 0.0
-    wall0 = time.perf_counter()
-    with np.errstate(**FP_RAISE):
-        if sampled:
-            run_sampled(run, z0, n_ctrl)
-        else:
-            run_continuous(run, z0)
-    wall = time.perf_counter() - wall0
+    if sampled:
+        return run, sampled_plan(run, z0, _n_ctrl(sim))
+    return run, continuous_plan(run, z0)
+
+
+def _n_ctrl(sim) -> int:
+    return int(round(sim.control_period / float(sim.timestep)))
+
+
+def end_point(point: Point, run: RunState, log: list, wall: float) -> Record:
+    """The record of a point whose plan has ended; ``wall`` is its stepping loop's time, s."""
+    assembly, d, cbs, sampled = point.assembly, point.d, point.cbs, point.sampled
+    sim = assembly.sim
+    h = float(sim.timestep)
+    tape = run.tape
     extra = {
         "callbacks": getattr(cbs, "kind", "python"),
         "model_xml": point.model_xml,
@@ -211,7 +227,7 @@ def run_point(point: Point, log: list, cancel=None, advance=None) -> Record:
     if point.fallback is not None:
         extra["callbacks_fallback"] = point.fallback
     if sampled:
-        extra["control_period"] = n_ctrl * h
+        extra["control_period"] = _n_ctrl(sim) * h
     peak = getattr(cbs, "peak_abs_u", None)
     return finish(assembly, "mujoco", tape, wall, extra, setup_time_s=float(point.setup_time_s),
                   peak_abs_u=None if peak is None else float(peak))

@@ -16,8 +16,12 @@ raised error does.
 
 :class:`RunState` holds one run: model, data, the callback set
 (:mod:`.pycallbacks`, :mod:`.natcallbacks`: what computes the torque), the
-tape and the step plan. The loops keep no global state: several runs may
-step at once in threads, each with its own ``MjData`` (:mod:`.batch`).
+tape and the step plan. Each loop is a *plan*: a generator that does all of
+a run's work except the stepping, and yields how many steps to take next;
+its driver steps ``d`` by that many and resumes it (or throws into it what
+stepping raised). :func:`step_serially` is ``mujoco.mj_step``; a batch
+(:mod:`.batch`) steps many plans' ``MjData`` at once on
+``mujoco.batch.Batch``. The loops keep no global state.
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ from .. import EngineError
 from ..outcome import Tape, exception_problem
 from .model import paper_indices
 
-__all__ = ["RunState", "RunCancelled", "run_continuous", "run_sampled", "warning_counts"]
+__all__ = ["RunState", "RunCancelled", "continuous_plan", "sampled_plan", "step_serially", "run_continuous",
+           "run_sampled", "warning_counts"]
 
 
 class RunCancelled(EngineError):
@@ -80,11 +85,6 @@ class RunState:
     act : ndarray or None
         The motor's activation (a view of ``d.act``): the controller state
         in continuous mode with ``n_z > 0``.
-    advance : callable (nstep) -> None
-        How the loops step ``d`` by ``nstep`` steps: ``mujoco.mj_step(m, d,
-        nstep=nstep)`` by default; a batch (:mod:`.batch`) replaces it by a
-        call that steps this run's state together with others' on
-        ``mujoco.batch.Batch``'s threads and loads it back into ``d``.
     """
 
     def __init__(self, m, d, cbs, assembly, tape: Tape, sampled: bool, cancel=None):
@@ -97,7 +97,6 @@ class RunState:
         self.sampled = bool(sampled)
         self.h = float(m.opt.timestep)
         self.grid_steps = np.rint(tape.t / self.h).astype(np.int64)
-        self.advance = self._mj_step
         self.n_z = int(assembly.controller.n_z)
         self.idx = paper_indices(m)
         if not self.sampled and self.n_z:
@@ -105,9 +104,6 @@ class RunState:
             self.act = d.act[adr : adr + self.n_z]
         else:
             self.act = None
-
-    def _mj_step(self, nstep: int) -> None:
-        mujoco.mj_step(self.m, self.d, nstep=nstep)
 
     def x(self) -> np.ndarray:
         """The paper's ``x`` from ``qpos``, ``qvel``."""
@@ -149,11 +145,38 @@ class RunState:
         self.tape.stop(float(self.d.time), why)
 
 
+def step_serially(run: RunState, plan) -> None:
+    """Drive ``plan`` with ``mujoco.mj_step`` on ``run``'s own model and data."""
+    m, d = run.m, run.d
+    try:
+        k = next(plan)
+        while True:
+            try:
+                mujoco.mj_step(m, d, nstep=k)
+            except Exception as exc:  # a Python callback raised: the plan decides
+                k = plan.throw(exc)
+            else:
+                k = next(plan)
+    except StopIteration:
+        pass
+
+
 def run_continuous(run: RunState, z0) -> None:
+    """:func:`continuous_plan` stepped by ``mujoco.mj_step``."""
+    step_serially(run, continuous_plan(run, z0))
+
+
+def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
+    """:func:`sampled_plan` stepped by ``mujoco.mj_step``."""
+    step_serially(run, sampled_plan(run, z0, n_ctrl))
+
+
+def continuous_plan(run: RunState, z0):
     """Continuous control: the controller runs in the actuator callbacks at every stage.
 
     ``z0`` (the controller's initial state) is written into ``act``; the
-    grid point ``t = 0`` is checked before the first step.
+    grid point ``t = 0`` is checked before the first step. Yields the steps
+    to each next grid point.
     """
     d, tape = run.d, run.tape
     grid, grid_steps = tape.t, run.grid_steps
@@ -165,7 +188,7 @@ def run_continuous(run: RunState, z0) -> None:
     try:
         for i in range(1, grid.size):
             k = int(grid_steps[i] - grid_steps[i - 1])
-            run.advance(k)
+            yield k
             tape.steps += k
             d.time = grid[i]  # no round-off accumulated in the time
             if not run.keep(z.copy()):
@@ -174,7 +197,7 @@ def run_continuous(run: RunState, z0) -> None:
         run.callback_failure(exc)
 
 
-def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
+def sampled_plan(run: RunState, z0, n_ctrl: int):
     """Sampled mode: zero-order hold at ``control_period`` = ``n_ctrl`` steps.
 
     At each sample instant ``t_k = k T`` the controller is evaluated once at
@@ -188,7 +211,8 @@ def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
     ``z_k``, ``u_k`` and the reading at grid times in ``[t_k, t_{k+1})``. The evaluation at a sample instant is the callback
     set's ``evaluate`` when it has one (the compiled kernel), else the
     controller's; a non-finite ``u_k`` or ``z'_k`` ends the run there, as a
-    floating-point failure.
+    floating-point failure. Yields the steps to each next sample instant or
+    grid point, whichever comes first.
     """
     d, tape, cbs = run.d, run.tape, run.cbs
     grid_steps = run.grid_steps
@@ -234,7 +258,7 @@ def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
                 return
         nxt = min(int(grid_steps[gi]), (step // n_ctrl + 1) * n_ctrl)
         try:
-            run.advance(nxt - step)
+            yield nxt - step
         except Exception as exc:
             run.callback_failure(exc)
             return
