@@ -11,7 +11,8 @@ complete results folder or absent (docs/studies.md#executors):
     still a child process, never this one). The worker writes the point's
     folder.
 ``threads``
-    MuJoCo points on ``workers`` threads of this process
+    MuJoCo points in this process, stepped together on
+    ``mujoco.batch.Batch`` with ``workers`` threads
     (:func:`spa_mj.engines.mujoco.batch.iter_batch`, native callbacks, each
     point bit-identical to the point run alone); analytic points in worker
     processes first; ``sim.step_check`` points one at a time. This process
