@@ -100,9 +100,10 @@ def _parser() -> argparse.ArgumentParser:
                      help=f"parallel workers, 1..{MAX_WORKERS} (default 1): processes, threads for the MuJoCo "
                           "points with --executor threads, or the local cluster's processes with --executor dask "
                           "and no --scheduler")
-    swp.add_argument("--executor", choices=("process", "threads", "serial", "dask"), default="process",
+    swp.add_argument("--executor", choices=("process", "threads", "batch", "serial", "dask"), default="process",
                      help="process: points in worker processes (default); threads: MuJoCo points on threads "
-                          "of this process (native callbacks), analytic points in processes; serial: one by one "
+                          "of this process (native callbacks), analytic points in processes; batch: as threads, the "
+                          "MuJoCo points stepped together by mujoco.batch.Batch; serial: one by one "
                           "in this process; dask: a dask.distributed cluster (--scheduler, or a local one of "
                           "--workers processes)")
     swp.add_argument("--scheduler", metavar="tcp://HOST:PORT",

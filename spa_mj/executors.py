@@ -11,12 +11,16 @@ complete results folder or absent (docs/studies.md#executors):
     still a child process, never this one). The worker writes the point's
     folder.
 ``threads``
-    MuJoCo points in this process, stepped together on
-    ``mujoco.batch.Batch`` with ``workers`` threads
+    MuJoCo points on ``workers`` threads of this process
     (:func:`spa_mj.engines.mujoco.batch.iter_batch`, native callbacks, each
     point bit-identical to the point run alone); analytic points in worker
     processes first; ``sim.step_check`` points one at a time. This process
     writes every folder.
+``batch``
+    As ``threads``, but the MuJoCo points are stepped together by
+    ``mujoco.batch.Batch`` on ``workers`` C++ threads (the same record loop
+    and the same bits; slower than ``threads`` on the measured machine:
+    docs/engines.md).
 ``serial``
     One point after the other in this process.
 ``dask``
@@ -61,7 +65,7 @@ from .folders import atomic_folder
 __all__ = ["EXECUTORS", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "ExecutorError", "execute", "open_dask",
            "check_scheduler", "one_blas_thread"]
 
-EXECUTORS = ("process", "threads", "serial", "dask")
+EXECUTORS = ("process", "threads", "batch", "serial", "dask")
 METRIC_COLUMNS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy", "diverged",
                   "diverged_at", "wall_time_s")
 """The metrics.json entries every summary row of a run point carries."""
@@ -160,7 +164,7 @@ def execute(jobs, workers: int = 1, executor: str = "process", scheduler: str | 
         folder (``runs/<id>``) and whether to write its figures.
     workers : int
         Worker processes (``process``, local ``dask``), threads (``threads``).
-    executor : {"process", "threads", "serial", "dask"}
+    executor : {"process", "threads", "batch", "serial", "dask"}
         See the module docstring.
     scheduler : str, optional
         ``tcp://HOST:PORT`` of a running dask scheduler (``dask`` only).
@@ -182,12 +186,12 @@ def _execute(todo: list, workers: int, executor: str, scheduler, client):
         raise ExecutorError("--scheduler is for --executor dask")
     if not todo:
         return
-    if executor == "threads":
+    if executor in ("threads", "batch"):
         analytic = [job for job in todo if job[2].sim.engine != "mujoco" and not job[2].sim.step_check]
         batched = [job for job in todo if job[2].sim.engine == "mujoco" and not job[2].sim.step_check]
         checked = [job for job in todo if job[2].sim.step_check]
         yield from _processes(analytic, workers)
-        yield from _threaded(batched, workers)
+        yield from _threaded(batched, workers, executor)
         yield from (_run_one(job) for job in checked)
     elif executor == "process":
         yield from _processes(todo, workers)
@@ -211,7 +215,7 @@ def _processes(jobs: list, workers: int):
                 yield _row(futures[fut], error="BrokenProcessPool: a worker process died")
 
 
-def _threaded(jobs: list, workers: int):
+def _threaded(jobs: list, workers: int, driver: str = "threads"):
     """MuJoCo jobs on ``workers`` threads of this process; each point written as its run ends."""
     if not jobs:
         return
@@ -220,7 +224,7 @@ def _threaded(jobs: list, workers: int):
     from .results import write_results
 
     with one_blas_thread():
-        yield from _threaded_rows(jobs, iter_batch([assemble(job[2]) for job in jobs], workers), write_results)
+        yield from _threaded_rows(jobs, iter_batch([assemble(job[2]) for job in jobs], workers, driver), write_results)
 
 
 def _threaded_rows(jobs, batch, write_results):

@@ -287,7 +287,7 @@ def add_arguments(p) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one key by dotted path (repeatable)")
     p.add_argument("--workers", default="1", help="workers for the coarse grid, 1..64 (default 1)")
-    p.add_argument("--executor", choices=("process", "threads", "serial", "dask"), default=None,
+    p.add_argument("--executor", choices=("process", "threads", "batch", "serial", "dask"), default=None,
                    help="executor of the coarse grid (default: serial with 1 worker, else process)")
     p.add_argument("--out", help="folder for margin.json and every evaluation's results folder (default: none)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

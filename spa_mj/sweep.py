@@ -165,7 +165,7 @@ def run_sweep(path: str | Path, out: str | Path, workers: int = 1, executor: str
         Worker processes (``"process"``, local ``"dask"``), or threads for the
         MuJoCo points (``"threads"``; its analytic points use that many
         processes).
-    executor : {"process", "threads", "serial", "dask"}
+    executor : {"process", "threads", "batch", "serial", "dask"}
         See :mod:`spa_mj.executors`.
     plots : bool
         Write every point's figures, and the study figures

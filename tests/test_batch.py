@@ -57,13 +57,14 @@ def _same(a, b):
         assert a.extra.get(k) == b.extra.get(k), k
 
 
-def test_batched_points_bit_identical_to_runs_alone():
+@pytest.mark.parametrize("driver", ["threads", "batch"])
+def test_batched_points_bit_identical_to_runs_alone(driver):
     scs = [sc(*p) for p in POINTS] + [sc('sim.callbacks="python"', "plant.k=10.0"), sc(engine="analytic")]
     alone = [simulate(assemble(s)) for s in scs]
     keys = [group_key(assemble(s)) for s in scs]
     assert keys[0] == keys[1] == keys[2] == keys[3] and len(set(keys[:6])) == 3  # spa, pid + step, lqr sampled
     assert keys[6] is None and keys[7] is None  # run alone within the batch
-    batch = run_batch([assemble(s) for s in scs], workers=2)
+    batch = run_batch([assemble(s) for s in scs], workers=2, driver=driver)
     for a, b in zip(alone, batch, strict=True):
         _same(a, b)
     assert [r.extra.get("callbacks") for r in batch] == ["native"] * 6 + ["python", None]
@@ -71,7 +72,8 @@ def test_batched_points_bit_identical_to_runs_alone():
     assert installed_hooks() == [] and not running()
 
 
-def test_warnings_routed_to_their_own_point():
+@pytest.mark.parametrize("driver", ["threads", "batch"])
+def test_warnings_routed_to_their_own_point(driver):
     """A point on which MuJoCo warns (|qvel| > 1e10 at the first step) among healthy ones on
     two threads: the warning, its divergence and its log belong to that point alone."""
     good = [assemble(sc(*p, t_final=0.1)) for p in POINTS[:3]]
@@ -79,7 +81,7 @@ def test_warnings_routed_to_their_own_point():
     bad = dataclasses.replace(bad, x0=np.array([0.0, 0.0, 0.0, 1e11]))
     alone = simulate(bad)
     assert alone.diverged and "mjWARN_BADQVEL" in alone.reason and "QVEL" in alone.extra["mujoco_log"]
-    out = run_batch([good[0], bad, good[1], good[2]], workers=2)
+    out = run_batch([good[0], bad, good[1], good[2]], workers=2, driver=driver)
     _same(out[1], alone)
     for r in (out[0], out[2], out[3]):
         assert not r.diverged and r.extra["mujoco_log"] == "" and r.extra["mujoco_warnings"] == {}
@@ -146,6 +148,8 @@ def test_workers_checked():
     with pytest.raises(ValueError, match="workers"):
         run_batch([], workers=0)
     assert run_batch([], workers=2) == []
+    with pytest.raises(ValueError, match="driver"):
+        run_batch([], workers=2, driver="rollout")
 
 
 SWEEP = """
@@ -164,14 +168,15 @@ def test_sweep_threads_executor_matches_process_executor(tmp_path):
     f = tmp_path / "study.toml"
     f.write_text(SWEEP.format(base=RUN1), encoding="utf-8")
     rows = {}
-    for ex in ("threads", "process"):
+    for ex in ("threads", "batch", "process"):
         out = tmp_path / ex
         assert cli.main(["sweep", str(f), "--executor", ex, "--workers", "2", "--out", str(out)]) == 0
         rows[ex] = json.loads((out / "summary.json").read_text(encoding="utf-8"))["points"]
-    assert len(rows["threads"]) == len(rows["process"]) == 8
-    for a, b in zip(rows["threads"], rows["process"], strict=True):
-        assert a["status"] == b["status"] == "ok"
-        assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
+    assert len(rows["threads"]) == len(rows["batch"]) == len(rows["process"]) == 8
+    for a, c, b in zip(rows["threads"], rows["batch"], rows["process"], strict=True):
+        assert a["status"] == c["status"] == b["status"] == "ok"
+        same = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in (a, c, b)]
+        assert same[0] == same[1] == same[2]
     for r in rows["threads"]:
         doc = json.loads((tmp_path / "threads" / r["folder"] / "metrics.json").read_text(encoding="utf-8"))
         assert doc.get("callbacks") == ("native" if doc["engine"] == "mujoco" else None)
@@ -196,7 +201,7 @@ def test_points_step_on_mujoco_batch(monkeypatch):
     scs = [sc(*POINTS[0], t_final=0.05), sc(*POINTS[1], t_final=0.05)] + rbf
     alone = [simulate(assemble(s)) for s in scs]
     calls.clear()
-    batch = run_batch([assemble(s) for s in scs], workers=2)
+    batch = run_batch([assemble(s) for s in scs], workers=2, driver="batch")
     for a, b in zip(alone, batch, strict=True):
         _same(a, b)
     assert sum(n * nstep for _, _, n, nstep in calls) == sum(r.steps for r in batch)
@@ -219,7 +224,7 @@ def test_a_batch_that_stops_stepping_fails_its_points_cleanly(monkeypatch):
         return step(self, ids, nstep, **kw)
 
     monkeypatch.setattr(Batch, "step", failing)
-    out = list(iter_batch([assemble(sc(*POINTS[0], t_final=0.05)) for _ in range(3)], workers=2))
+    out = list(iter_batch([assemble(sc(*POINTS[0], t_final=0.05)) for _ in range(3)], workers=2, driver="batch"))
     assert sorted(i for i, _, _ in out) == [0, 1, 2]
     for _, rec, exc in out:
         assert rec is None and isinstance(exc, EngineError) and "simulated failure" in str(exc)

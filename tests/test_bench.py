@@ -136,6 +136,7 @@ FIGURES = {
     **{f"step_python_{k}_{i}": None for k in ("spa", "full_rbf") for i in ("Euler", "RK4")},
     "paper_run1_mujoco": 1.5,
     "threads_2_over_1": 1.8,
+    "batch_2_over_1": None,
     "threads_plain_2_over_1": None,
     **{f"eval_{how}_{m}": None for how in ("compiled", "python") for m in (9, 81, 729)},
     "analytic_full_rbf_over_spa": None,

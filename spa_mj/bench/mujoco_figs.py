@@ -205,6 +205,8 @@ def threads_plans(nstep: int, t_final: float) -> list[Plan]:
       batch runner, :func:`spa_mj.engines.mujoco.batch.run_batch`, on 4 whole
       runs of ``t_final`` s (γ = 5, 10, 20, 40) with ``workers = 1`` and
       ``workers = 2``: compilation, the record loop and its checks included.
+    * ``batch_2_over_1`` (no goal): the same with ``driver = "batch"``
+      (the points stepped together by ``mujoco.batch.Batch``).
     * ``threads_plain_2_over_1`` (no goal): the scaling of ``mj_step`` itself.
       Two MjData of one model, each with the native callbacks installed
       (parameters in its own ``userdata``), step ``nstep`` steps each in one
@@ -214,14 +216,16 @@ def threads_plans(nstep: int, t_final: float) -> list[Plan]:
     Each figure is time on 1 thread / time on 2 threads = throughput on 2 / on 1.
     """
     return [
-        Plan("threads_2_over_1", "threads", "batch throughput (run_batch): 2 threads / 1",
-             lambda: _batch_pair(t_final), THREADS_GOAL),
+        Plan("threads_2_over_1", "threads", "run_batch, Python threads: 2 threads / 1",
+             lambda: _batch_pair(t_final, "threads"), THREADS_GOAL),
+        Plan("batch_2_over_1", "threads", "run_batch, mujoco.batch: 2 threads / 1",
+             lambda: _batch_pair(t_final, "batch"), None),
         Plan("threads_plain_2_over_1", "threads", "bare threads, mj_step(nstep): 2 threads / 1",
              lambda: _threads_pair(nstep), None),
     ]
 
 
-def _batch_pair(t_final: float) -> Pair:
+def _batch_pair(t_final: float, driver: str) -> Pair:
     from ..engines.mujoco.batch import run_batch
 
     over = (f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}", "sim.callbacks=native", _ENGAGED)
@@ -230,10 +234,10 @@ def _batch_pair(t_final: float) -> Pair:
 
     def side(workers: int) -> Side:
         def fn() -> None:
-            for rec in run_batch(points, workers):
+            for rec in run_batch(points, workers, driver):
                 if rec.diverged:
                     stopped.append(f"a point diverged: {rec.reason}")
-        return Side(f"run_batch, {workers} thread{'s' * (workers > 1)}", fn, len(points), "run")
+        return Side(f"run_batch ({driver}), {workers} thread{'s' * (workers > 1)}", fn, len(points), "run")
 
     note = f"{len(points)} runs of {t_final:g} s, SPA, {points[0].sim.integrator}, native callbacks"
     return Pair(side(1), side(2), [lambda: [note] + sorted(set(stopped))])

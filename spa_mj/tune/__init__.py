@@ -37,7 +37,7 @@ MAX_TRIALS = 1000
 MAX_RUNS = 10_000
 """Largest number of runs (trials x variants) one invocation may ask for."""
 
-EXECUTORS = ("process", "threads", "serial", "dask")
+EXECUTORS = ("process", "threads", "batch", "serial", "dask")
 
 
 def tune(path, out, trials: int, workers: int = 1, executor: str = "process", scheduler: str | None = None,
@@ -54,7 +54,7 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
         New trials, 1..:data:`MAX_TRIALS`.
     workers : int
         Trials asked per batch, and the executor's workers.
-    executor : {"process", "threads", "serial", "dask"}
+    executor : {"process", "threads", "batch", "serial", "dask"}
         How a batch's runs are executed (:func:`spa_mj.sweep.execute`).
     scheduler : str, optional
         Address of a dask scheduler (``executor="dask"``).

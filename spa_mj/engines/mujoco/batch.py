@@ -1,21 +1,50 @@
-"""Batched MuJoCo runs in one process, stepped together on ``mujoco.batch.Batch``.
+"""Batched MuJoCo runs in one process: Python threads, or ``mujoco.batch.Batch``.
 
 :func:`run_batch` runs a list of assemblies and returns their records;
 :func:`iter_batch` yields them as they finish. Each point is
-:func:`~spa_mj.engines.mujoco.engine.build_point` then
-:func:`~spa_mj.engines.mujoco.engine.run_point`, the very functions
-:func:`~spa_mj.engines.mujoco.simulate` calls, on that point's own model and
-data; only the stepping differs: between two grid points the record loop
-hands the point's state to a ``mujoco.batch.Batch`` (:class:`_Lockstep`),
-which steps every point that is waiting at once on ``workers`` C++ threads
-without the GIL, and loads the state back. ``Batch.step`` is ``mj_step`` on
-the same state (MuJoCo documents it bit-identical to a loop over one
-``MjData`` per simulation at any thread count), so a point run in a batch is
-bit-identical to the point run alone: tests/test_batch.py checks ``t``,
-``x``, ``u``, ``z``, the stage peak, the step count and MuJoCo's log.
+:func:`~spa_mj.engines.mujoco.engine.build_point`, then its record loop, the
+step plan of :func:`~spa_mj.engines.mujoco.engine.start_point` (a generator
+doing all of the run's work but the stepping, on the point's own ``MjData``),
+then :func:`~spa_mj.engines.mujoco.engine.end_point`: the very functions
+:func:`~spa_mj.engines.mujoco.simulate` calls. Two drivers step the plans
+(:data:`DRIVERS`):
+
+* ``"threads"`` (``spa-mj sweep --executor threads``): ``workers`` Python
+  threads, each driving one point's plan at a time with ``mujoco.mj_step``,
+  which releases the GIL: exactly the run alone, on another thread.
+* ``"batch"`` (``--executor batch``): every plan in the consuming thread; the
+  points waiting for steps are saved into their rows of a
+  ``mujoco.batch.Batch`` (``mjSTATE_INTEGRATION``: time, ``qpos``,
+  ``qvel``, ``act``, the warm start, ``userdata`` with the native callbacks'
+  parameters and scratch), stepped together by one ``Batch.step`` per
+  distinct step count on ``workers`` C++ threads without the GIL, and loaded
+  back (:class:`_Lockstep`). MuJoCo documents ``Batch.step`` bit-identical to
+  a loop over one ``MjData`` per simulation at any thread count.
+
+Either way a point run in a batch is bit-identical to the point run alone:
+tests/test_batch.py checks ``t``, ``x``, ``u``, ``z``, the stage peak, the
+step count and MuJoCo's log on both drivers.
+
+Which is faster here. Measured on this project's 2-core machine, quiet (no
+other process busy), SPA, RK4 at 2e-5 s, runs of 2 s, 4 rounds, median wall
+time of the whole batch, 1 worker / 2 workers:
+
+=========  ========  ==========  ==========  ==========
+driver     points    1 worker    2 workers   ratio
+=========  ========  ==========  ==========  ==========
+threads    4         3.01 s      1.66 s      1.86
+batch      4         3.20 s      1.89 s      1.65
+threads    8         6.41 s      3.68 s      1.72
+batch      8         6.58 s      3.84 s      1.62
+=========  ========  ==========  ==========  ==========
+
+``Batch`` synchronises its threads at every record interval (one call per
+50 steps), and copies every state row in and out; the threads meet only at
+the GIL for the Python work between chunks. So ``"threads"`` is the default.
 
 Why this works. MuJoCo's callbacks are process-global, and ``Batch``
-accepts only C ones (it raises ``ValueError`` on Python callbacks). The
+accepts only C ones (it raises ``ValueError`` on Python callbacks), while a
+Python callback reads the one ``MjData`` it was built for. The
 native callbacks (:mod:`spa_mj.native`) are C functions that keep every
 per-run number (parameters and scratch: the stage's ``u``, the peak, the
 counters) in each ``MjData``'s ``userdata``, which is part of the state row
@@ -26,13 +55,14 @@ they need (controller kernel x disturbance kernel x whether the motor has
 user dynamics, i.e. continuous mode with controller state); a group runs in
 waves of :data:`WAVE_PER_WORKER` x ``workers`` points: the wave's models are
 compiled with every hook cleared (compiling runs callbacks), the group's
-hooks are installed once, the wave's points (those whose ``MjData`` sizes
-agree: ``Batch.set_models``) step together until each has ended, and the
-hooks are restored. The whole batch holds the callbacks lock
+hooks are installed once, the wave's points step until each has ended
+(with ``"batch"``, those whose ``MjData`` sizes agree, ``Batch.set_models``,
+together), and the hooks are restored. The whole batch holds the callbacks lock
 (:func:`~.callbacks.hold_callbacks`): an unrelated run in the same process
-is refused meanwhile. MuJoCo's warnings raised while stepping are given to
-the runs whose warning counters rose in that call (each run's
-``mujoco_log`` is its own).
+is refused meanwhile. MuJoCo's warnings go to the run that raised them
+(``"threads"``: the warning handler runs in that run's thread;
+``"batch"``: the runs whose warning counters rose in that call), so each
+run's ``mujoco_log`` is its own.
 
 Points that cannot share hooks run one after the other through the normal
 path (:func:`~spa_mj.engines.mujoco.simulate` under the batch's hold), which
@@ -47,15 +77,11 @@ paper run at the default step, where the record loop keeps one step in 50),
 and each of its threads steps the elements given to it on one ``MjData``;
 driving it one record interval at a time is what ``Batch.step`` does
 without the copies.
-
-The Python work of the record loop (reading and checking each grid point,
-sampled-mode controller evaluations) runs while the batch's threads wait:
-it bounds the speed-up below ``workers``. ``spa-mj bench --only threads``
-measures 2 threads against 1 (docs/engines.md).
 """
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from contextlib import contextmanager
@@ -69,7 +95,12 @@ from .callbacks import callbacks, hold_callbacks
 from .engine import build_point, end_point, run_point, simulate, start_point
 from .natcallbacks import NativeCallbacks, choose, native_module
 
-__all__ = ["run_batch", "iter_batch", "group_key", "WAVE_PER_WORKER"]
+__all__ = ["run_batch", "iter_batch", "group_key", "DRIVERS", "WAVE_PER_WORKER"]
+
+#: How a batch steps its points: ``"threads"``, each point's plan on its own Python thread with
+#: ``mujoco.mj_step`` (which releases the GIL); ``"batch"``, every point's plan in the consuming
+#: thread, the waiting points stepped together by ``mujoco.batch.Batch``.
+DRIVERS = ("threads", "batch")
 
 #: Points compiled per wave and worker thread (the wave's models and data are alive at once).
 WAVE_PER_WORKER = 4
@@ -118,7 +149,7 @@ def group_key(assembly):
     return (spec.kind, id(spec.kernel), dspec.kind, id(dspec.kernel), dyn)
 
 
-def iter_batch(assemblies, workers: int = 2):
+def iter_batch(assemblies, workers: int = 2, driver: str = "threads"):
     """Run ``assemblies``; yield ``(index, record, None)`` or ``(index, None, exception)`` as each ends.
 
     Parameters
@@ -126,6 +157,9 @@ def iter_batch(assemblies, workers: int = 2):
     assemblies : sequence of Assembly
     workers : int
         Threads stepping at once (>= 1).
+    driver : {"threads", "batch"}
+        :data:`DRIVERS`: Python threads stepping with ``mj_step``, or
+        ``mujoco.batch.Batch`` (the same record loop, the same bits).
 
     A point that raises (e.g. a model MuJoCo refuses) is yielded with its
     exception and the others go on; a diverged run is a record. Closing the
@@ -143,6 +177,8 @@ def iter_batch(assemblies, workers: int = 2):
     workers = int(workers)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if driver not in DRIVERS:
+        raise ValueError(f"driver must be one of {', '.join(DRIVERS)}, got {driver!r}")
     groups: dict = {}
     alone: list[int] = []
     failed: list[tuple[int, Exception]] = []
@@ -163,7 +199,7 @@ def iter_batch(assemblies, workers: int = 2):
         for members in groups.values():
             for w0 in range(0, len(members), size):
                 refused: list[int] = []
-                yield from _wave(assemblies, members[w0:w0 + size], workers, hold, refused)
+                yield from _wave(assemblies, members[w0:w0 + size], workers, hold, refused, driver)
                 alone.extend(refused)
         for i in sorted(alone):
             try:
@@ -180,7 +216,7 @@ def iter_batch(assemblies, workers: int = 2):
             yield i, rec, None
 
 
-def _wave(assemblies, members, workers, hold, refused):
+def _wave(assemblies, members, workers, hold, refused, driver):
     """Compile the wave's points, install their shared hooks once, step them together."""
     NativeError = native_module().NativeError
     built: dict = {}
@@ -213,7 +249,10 @@ def _wave(assemblies, members, workers, hold, refused):
     with callbacks(build, router, hold=hold):
         for i, exc in errors:
             yield i, None, exc
-        yield from _step_wave(built, workers, router)
+        if driver == "batch":
+            yield from _step_wave(built, workers, router)
+        else:
+            yield from _thread_wave(built, workers, router)
 
 
 _SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
@@ -338,6 +377,50 @@ class _Lockstep:
             self.router.unrouted.extend(messages)
 
 
+def _thread_wave(built: dict, workers: int, router: _ThreadLog):
+    """Step the built points on up to ``workers`` Python threads, each point's plan with
+    ``mujoco.mj_step`` (:func:`~.engine.run_point`); yield their outcomes as they end."""
+    todo: queue.SimpleQueue = queue.SimpleQueue()
+    for i in built:
+        todo.put(i)
+    done: queue.SimpleQueue = queue.SimpleQueue()
+    cancel = threading.Event()
+
+    def work():
+        while not cancel.is_set():
+            try:
+                i = todo.get_nowait()
+            except queue.Empty:
+                return
+            log: list[str] = []
+            try:
+                with router.route(log):
+                    done.put((i, run_point(built[i], log, cancel), None))
+            except BaseException as exc:  # reported to the consuming thread
+                done.put((i, None, exc))
+            finally:
+                built[i] = None  # free the model and data
+
+    threads = [threading.Thread(target=work, name=f"spa-mj-batch-{k}", daemon=True)
+               for k in range(min(workers, len(built)))]
+    for t in threads:
+        t.start()
+    try:
+        for _ in range(len(built)):
+            while True:
+                try:
+                    item = done.get(timeout=0.25)
+                    break
+                except queue.Empty:
+                    if not any(t.is_alive() for t in threads) and done.empty():
+                        raise EngineError("the batch's worker threads ended before every point was run") from None
+            yield item
+    finally:
+        cancel.set()
+        for t in threads:
+            t.join()
+
+
 def _step_wave(built: dict, workers: int, router: _ThreadLog):
     """Step the built points together (:class:`_Lockstep`) on ``workers`` MuJoCo threads; yield
     their outcomes as they end. Points whose models cannot share a batch run one by one."""
@@ -362,7 +445,7 @@ def _step_wave(built: dict, workers: int, router: _ThreadLog):
             yield members[sim], rec, exc
 
 
-def run_batch(assemblies, workers: int = 2) -> list:
+def run_batch(assemblies, workers: int = 2, driver: str = "threads") -> list:
     """Run every assembly (MuJoCo points on ``workers`` threads); return their records in order.
 
     Parameters
@@ -370,6 +453,8 @@ def run_batch(assemblies, workers: int = 2) -> list:
     assemblies : sequence of Assembly
     workers : int
         Threads stepping at once (>= 1).
+    driver : {"threads", "batch"}
+        See :func:`iter_batch`.
 
     Returns
     -------
@@ -387,7 +472,7 @@ def run_batch(assemblies, workers: int = 2) -> list:
     assemblies = list(assemblies)
     out: list = [None] * len(assemblies)
     errors: dict = {}
-    for i, rec, exc in iter_batch(assemblies, workers):
+    for i, rec, exc in iter_batch(assemblies, workers, driver):
         if exc is None:
             out[i] = rec
         else:
