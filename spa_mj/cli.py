@@ -17,7 +17,7 @@ from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-__all__ = ["main", "MAX_WORKERS"]
+__all__ = ["main", "MAX_WORKERS", "int_range"]
 
 MAX_WORKERS = 64
 """Largest ``spa-mj sweep --workers``."""
@@ -34,27 +34,28 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see {self.prog} --help)")
 
 
-def _workers(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = None
-    if n is None or not 1 <= n <= MAX_WORKERS:
-        raise argparse.ArgumentTypeError(f"must be an integer from 1 to {MAX_WORKERS}, got {text[:40]!r}")
-    return n
+def int_range(lo: int, hi: int):
+    """An argparse ``type``: an integer from ``lo`` to ``hi``, else one line naming the range."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = None
+        if n is None or not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer from {lo} to {hi}, got {text[:40]!r}")
+        return n
+
+    return parse
+
+
+_workers = int_range(1, MAX_WORKERS)
 
 
 _BENCH_GROUPS = ("step", "run", "threads", "eval", "analytic")  # spa_mj.bench.GROUPS, without importing it
 
 
-def _bench_repeat(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = None
-    if n is None or not 1 <= n <= 50:  # spa_mj.bench.REPEAT_RANGE
-        raise argparse.ArgumentTypeError(f"must be an integer from 1 to 50, got {text[:40]!r}")
-    return n
+_bench_repeat = int_range(1, 50)  # spa_mj.bench.REPEAT_RANGE
 
 
 def _bench_groups(text: str) -> tuple[str, ...]:

@@ -115,36 +115,16 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
             "best": None if best is None else {"number": best.number, "value": best.value, "params": best.params}}
 
 
-def _trials(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = None
-    if n is None or not 1 <= n <= MAX_TRIALS:
-        raise argparse.ArgumentTypeError(f"must be an integer from 1 to {MAX_TRIALS}, got {text[:40]!r}")
-    return n
-
-
-def _workers(text: str) -> int:
-    from ..cli import MAX_WORKERS
-
-    try:
-        n = int(text)
-    except ValueError:
-        n = None
-    if n is None or not 1 <= n <= MAX_WORKERS:
-        raise argparse.ArgumentTypeError(f"must be an integer from 1 to {MAX_WORKERS}, got {text[:40]!r}")
-    return n
-
-
 def add_arguments(parser) -> None:
     """The options of ``spa-mj tune``."""
+    from ..cli import MAX_WORKERS, int_range
+
     parser.add_argument("tuning", help="tuning TOML file (docs/tuning.md)")
-    parser.add_argument("--trials", type=_trials, required=True, metavar="N",
+    parser.add_argument("--trials", type=int_range(1, MAX_TRIALS), required=True, metavar="N",
                         help=f"trials to add to the study, 1..{MAX_TRIALS}")
     parser.add_argument("--out", help="study folder (default: results/tune-<file>); an earlier study of the same "
                                       "file is resumed")
-    parser.add_argument("--workers", type=_workers, default=1,
+    parser.add_argument("--workers", type=int_range(1, MAX_WORKERS), default=1,
                         help="trials per batch and parallel workers (default 1)")
     parser.add_argument("--executor", choices=EXECUTORS, default="process",
                         help="how a batch's runs are executed, as in spa-mj sweep (default process)")
