@@ -227,28 +227,35 @@ def _y_axis(ax, metric: str, ys: list[float]) -> None:
         ax.set_yscale("log")
 
 
+def _key_axis(rows, key, values) -> tuple[bool, list, bool]:
+    """A grid key as an x axis: ``(numeric, x of every row, log scale)``; non-numeric
+    values stand at their positions 0, 1, ... among ``values``."""
+    if _numeric(values):
+        return True, [_num(r.get(key)) for r in rows], _log_scale(values)
+    return False, [_position(values, r.get(key)) for r in rows], False
+
+
+def _finish_key_axis(ax, key, values, numeric, log, metric, xs, ys, st, fontsize) -> None:
+    """Scales, ticks, the missing points' marks, labels and grid of a metric-against-key axis."""
+    if log:
+        ax.set_xscale("log")
+    if not numeric:
+        ax.set_xticks(range(len(values)), [_show(v) for v in values], rotation=20, ha="right", fontsize=fontsize)
+    _y_axis(ax, metric, ys)
+    _mark_missing(ax, xs, st, log)
+    ax.set_xlabel(_label(key, key_unit(key)))
+    ax.grid(alpha=0.3, which="both")
+
+
 def _line_figure(plt, rows, key, values, metric):
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    numeric = _numeric(values)
-    if numeric:
-        xs = [_num(r.get(key)) for r in rows]
-        log = _log_scale(values)
-    else:
-        xs = [_position(values, r.get(key)) for r in rows]
-        log = False
+    numeric, xs, log = _key_axis(rows, key, values)
     ys = [_num(r.get(metric)) if _status(r) == "ok" else None for r in rows]
     st = [_status(r) for r in rows]
     pts = sorted((x, y) for x, y in zip(xs, ys, strict=True) if x is not None and y is not None)
     if pts:
         ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", color="tab:blue", ms=5, lw=1.2, label="ok")
-    if log:
-        ax.set_xscale("log")
-    if not numeric:
-        ax.set_xticks(range(len(values)), [_show(v) for v in values], rotation=20, ha="right", fontsize=8)
-    _y_axis(ax, metric, ys)
-    _mark_missing(ax, xs, st, log)
-    ax.set_xlabel(_label(key, key_unit(key)))
-    ax.grid(alpha=0.3, which="both")
+    _finish_key_axis(ax, key, values, numeric, log, metric, xs, ys, st, fontsize=8)
     if any(s != "ok" for s in st):
         ax.legend(fontsize=8, loc="best")
     return fig, ax
@@ -331,8 +338,7 @@ def _panels_figure(plt, rows, keys, values, metric):
     for i, key in enumerate(keys):
         ax = axes[i // cols][i % cols]
         vals = values[key]
-        numeric = _numeric(vals)
-        xs = [_num(r.get(key)) if numeric else _position(vals, r.get(key)) for r in rows]
+        numeric, xs, log = _key_axis(rows, key, vals)
         ax.scatter([x for x, y in zip(xs, ys, strict=True) if y is not None and x is not None],
                    [y for x, y in zip(xs, ys, strict=True) if y is not None and x is not None],
                    s=14, color="tab:blue", alpha=0.6, label="points")
@@ -344,15 +350,7 @@ def _panels_figure(plt, rows, keys, values, metric):
                 med_x.append(x)
                 med_y.append(float(np.median(sel)))
         ax.plot(med_x, med_y, "-", color="tab:orange", lw=1.5, label="median")
-        log = numeric and _log_scale(vals)
-        if log:
-            ax.set_xscale("log")
-        if not numeric:
-            ax.set_xticks(range(len(vals)), [_show(v) for v in vals], rotation=20, ha="right", fontsize=7)
-        _y_axis(ax, metric, ys)
-        _mark_missing(ax, xs, st, log)
-        ax.set_xlabel(_label(key, key_unit(key)))
-        ax.grid(alpha=0.3, which="both")
+        _finish_key_axis(ax, key, vals, numeric, log, metric, xs, ys, st, fontsize=7)
         if i == 0:
             ax.legend(fontsize=7)
     for j in range(n, nr * cols):
