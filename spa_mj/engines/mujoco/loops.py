@@ -35,8 +35,7 @@ from .. import EngineError
 from ..outcome import Tape, exception_problem
 from .model import paper_indices
 
-__all__ = ["RunState", "RunCancelled", "continuous_plan", "sampled_plan", "step_serially", "run_continuous",
-           "run_sampled", "warning_counts"]
+__all__ = ["RunState", "RunCancelled", "continuous_plan", "sampled_plan", "step_serially", "warning_counts"]
 
 
 class RunCancelled(EngineError):
@@ -159,16 +158,6 @@ def step_serially(run: RunState, plan) -> None:
                 k = next(plan)
     except StopIteration:
         pass
-
-
-def run_continuous(run: RunState, z0) -> None:
-    """:func:`continuous_plan` stepped by ``mujoco.mj_step``."""
-    step_serially(run, continuous_plan(run, z0))
-
-
-def run_sampled(run: RunState, z0, n_ctrl: int) -> None:
-    """:func:`sampled_plan` stepped by ``mujoco.mj_step``."""
-    step_serially(run, sampled_plan(run, z0, n_ctrl))
 
 
 def continuous_plan(run: RunState, z0):
