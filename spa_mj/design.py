@@ -25,7 +25,7 @@ import numpy as np
 
 from .errors import ScenarioError
 
-__all__ = ["MAX_POINTS", "MAX_SEED", "grid_points", "random_points", "DISTRIBUTIONS"]
+__all__ = ["MAX_POINTS", "MAX_SEED", "grid_points", "random_points", "base_and_set", "read_base", "DISTRIBUTIONS"]
 
 MAX_POINTS = 10_000
 """Largest number of points one sweep may ask for (grid product or ``random.n``)."""
@@ -53,6 +53,30 @@ def _brief_value(v) -> str:
 
 def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def base_and_set(p: Path, raw: dict, what: str) -> tuple[str | None, dict]:
+    """A study file's ``base`` (a scenario file relative to it, or None) and ``[set]``, checked.
+
+    ``what`` names the file in the messages (``"sweep file"``, ``"tuning file"``).
+    """
+    base = raw.get("base")
+    if base is not None and (not isinstance(base, str) or not base):
+        raise ScenarioError(f"{p}: base must be a path string (a scenario file relative to the {what})")
+    fixed = raw.get("set", {})
+    if not isinstance(fixed, dict):
+        raise ScenarioError(f"{p}: set must be a table [set] of \"dotted.key\" = value")
+    return base, fixed
+
+
+def read_base(p: Path, base: str | None) -> tuple[dict, str]:
+    """The tables of the study file ``p``'s base scenario (``{}``: the built-in defaults) and
+    where they come from, for messages."""
+    from .tomlfile import read_toml
+
+    base_path = p.parent / base if base else None
+    base_raw = read_toml(base_path, "scenario file") if base_path else {}
+    return base_raw, str(base_path) if base_path else "<defaults>"
 
 
 def _number(v) -> float | None:

@@ -50,7 +50,7 @@ import io
 import json
 from pathlib import Path
 
-from .design import MAX_POINTS, MAX_SEED, _show, grid_points, random_points
+from .design import MAX_POINTS, MAX_SEED, _show, base_and_set, grid_points, random_points, read_base
 from .errors import ScenarioError
 from .executors import METRIC_COLUMNS, ExecutorError, _execute, execute, open_dask
 from .folders import read_manifest, study_folder, write_text_atomic
@@ -110,17 +110,10 @@ def load_design(path: str | Path) -> tuple[list[tuple[dict, object]], dict]:
         raise ScenarioError(f"{p}: unknown key '{unknown[0]}' (allowed: base, set, grid, random)")
     if ("grid" in raw) == ("random" in raw):
         raise ScenarioError(f"{p}: give exactly one of [grid] or [random]")
-    base = raw.get("base")
-    if base is not None and (not isinstance(base, str) or not base):
-        raise ScenarioError(f"{p}: base must be a path string (a scenario file relative to the sweep file)")
-    fixed = raw.get("set", {})
-    if not isinstance(fixed, dict):
-        raise ScenarioError(f"{p}: set must be a table [set] of \"dotted.key\" = value")
+    base, fixed = base_and_set(p, raw, "sweep file")
     points, design = grid_points(p, raw["grid"]) if "grid" in raw else random_points(p, raw["random"])
 
-    base_path = p.parent / base if base else None
-    base_raw = read_toml(base_path, "scenario file") if base_path else {}
-    where = str(base_path) if base_path else "<defaults>"
+    base_raw, where = read_base(p, base)
     out = []
     for i, point in enumerate(points):
         overrides = [*fixed.items(), *point.items()]  # parsed (key, value) pairs, applied in order

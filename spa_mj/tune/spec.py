@@ -34,6 +34,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..design import MAX_SEED
 from ..errors import ScenarioError
 
 __all__ = ["METRICS", "OVER", "MAX_CHOICES", "Param", "TuneSpec", "load_tuning"]
@@ -47,7 +48,6 @@ OVER = ("mean", "cvar95", "max")
 MAX_CHOICES = 1000
 """Largest number of ``choices`` of one categorical parameter."""
 
-MAX_SEED = 2**64
 _TOP = ("base", "set", "variants", "space", "objective", "direction", "seed")
 _ELEMENT = re.compile(r"^(?P<key>[^\[\]]+)\[(?P<i>\d{1,4})\]$")
 
@@ -309,6 +309,7 @@ def load_tuning(path: str | Path) -> TuneSpec:
         One line naming the file and the key.
     """
     from ..assemble import assemble
+    from ..design import base_and_set, read_base
     from ..scenario import scenario_from_dict
     from ..tomlfile import read_toml
 
@@ -317,12 +318,7 @@ def load_tuning(path: str | Path) -> TuneSpec:
     unknown = [k for k in raw if k not in _TOP]
     if unknown:
         raise ScenarioError(f"{p}: unknown key '{str(unknown[0])[:40]}' (allowed: {', '.join(_TOP)})")
-    base = raw.get("base")
-    if base is not None and (not isinstance(base, str) or not base):
-        raise ScenarioError(f"{p}: base must be a path string (a scenario file relative to the tuning file)")
-    fixed = raw.get("set", {})
-    if not isinstance(fixed, dict):
-        raise ScenarioError(f"{p}: set must be a table [set] of \"dotted.key\" = value")
+    base, fixed = base_and_set(p, raw, "tuning file")
     if raw.get("direction", "minimize") != "minimize":
         raise ScenarioError(f"{p}: direction must be \"minimize\" (every metric is a cost)")
     seed = raw.get("seed", 0)
@@ -336,9 +332,7 @@ def load_tuning(path: str | Path) -> TuneSpec:
     design = raw.get("variants")
     variants = _variants(p, design) if design is not None else [{}]
 
-    base_path = p.parent / base if base else None
-    base_raw = read_toml(base_path, "scenario file") if base_path else {}
-    where = str(base_path) if base_path else "<defaults>"
+    base_raw, where = read_base(p, base)
     try:
         ref = scenario_from_dict(base_raw, where, list(fixed.items()))
     except ScenarioError as exc:
