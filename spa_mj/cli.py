@@ -17,36 +17,17 @@ from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-__all__ = ["main", "MAX_WORKERS", "int_range"]
+__all__ = ["main"]
 
-MAX_WORKERS = 64
-"""Largest ``spa-mj sweep --workers``."""
-
-
-class UsageError(Exception):
-    """Bad input detected by the command line itself (exit 2)."""
-
+from spa_mj.infra.console import MAX_WORKERS, UsageError, int_range
+from spa_mj.infra.console import line as _line
+from spa_mj.infra.console import say as _say
 
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (exit 2 through :func:`main`)."""
 
     def error(self, message):
         raise UsageError(f"{message} (see {self.prog} --help)")
-
-
-def int_range(lo: int, hi: int):
-    """An argparse ``type``: an integer from ``lo`` to ``hi``, else one line naming the range."""
-
-    def parse(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            n = None
-        if n is None or not lo <= n <= hi:
-            raise argparse.ArgumentTypeError(f"must be an integer from {lo} to {hi}, got {text[:40]!r}")
-        return n
-
-    return parse
 
 
 _workers = int_range(1, MAX_WORKERS)
@@ -131,8 +112,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 MODULE_COMMANDS = {
-    "margin": ("spa_mj.margin", "find the largest value of a key for which a metric stays within a limit"),
-    "tune": ("spa_mj.tune", "tune a controller's parameters with Optuna under one trial budget"),
+    "margin": ("spa_mj.studies.margin_command", "find the largest value of a key for which a metric stays within a limit"),
+    "tune": ("spa_mj.studies.tune", "tune a controller's parameters with Optuna under one trial budget"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit
@@ -152,7 +133,7 @@ def _command_module(module: str):
 
 
 def _load(args):
-    from .scenario import load_scenario
+    from spa_mj.scenario import load_scenario
 
     overrides = list(args.overrides)
     if getattr(args, "engine", None):
@@ -174,30 +155,12 @@ def _fmt(v, unit="") -> str:
     return f"{v:.6g}{unit}"
 
 
-_CONTROL = ({c: f"\\x{c:02x}" for c in (*range(32), 0x7F, 0x85)} | {0x2028: "\\u2028", 0x2029: "\\u2029"}
-            | {10: "\\n", 13: "\\r", 9: " "})
-
-
-def _line(text) -> str:
-    """``text`` as one printable line (newlines and unencodable characters escaped)."""
-    text = str(text).translate(_CONTROL)
-    enc = getattr(sys.stderr, "encoding", None) or "utf-8"
-    try:
-        return text.encode(enc, "backslashreplace").decode(enc, "replace")
-    except LookupError:
-        return text.encode("ascii", "backslashreplace").decode("ascii")
-
-
-def _say(text: str = "") -> None:
-    print(_line(text))
-
-
 def cmd_simulate(args) -> int:
-    from . import stepcheck
-    from .assemble import assemble
-    from .engines import check_supported
-    from .errors import ScenarioError
-    from .results import atomic_folder, write_results
+    from spa_mj.run import stepcheck
+    from spa_mj.run.assemble import assemble
+    from spa_mj.engines import check_supported
+    from spa_mj.infra.errors import ScenarioError
+    from spa_mj.run.results import atomic_folder, write_results
 
     sc = _load(args)
     check_supported(sc)
@@ -234,14 +197,14 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_linearize(args) -> int:
-    from . import linearize
+    from spa_mj import linearize
 
     sc = _load(args)
     return linearize.main(sc, as_json=args.json, out=Path(args.out) if args.out else None)
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from spa_mj.paper.reproduce import reproduce
 
     kwargs = {"quiet": True} if args.quiet and _accepts(reproduce, "quiet") else {}
     rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots, progress=_say,
@@ -260,7 +223,7 @@ def _accepts(func, name: str) -> bool:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import run_sweep
+    from spa_mj.studies.sweep import run_sweep
 
     if args.scheduler is not None and args.executor != "dask":
         raise UsageError("--scheduler is for --executor dask (see spa-mj sweep --help)")
@@ -276,7 +239,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import main as bench_main
+    from spa_mj.bench import main as bench_main
 
     return bench_main(quick=args.quick, as_json=args.json, repeat=args.repeat, swap=not args.no_swap,
                       only=args.only)
@@ -302,17 +265,17 @@ def _error(prefix: str, exc) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``spa-mj``; returns the exit status."""
-    from .engines import EngineError
-    from .errors import ScenarioError
-    from .results import OutFolderError
+    from spa_mj.engines import EngineError
+    from spa_mj.infra.errors import ScenarioError
+    from spa_mj.run.results import OutFolderError
 
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         args = _parser().parse_args(argv)
-        from .executors import one_blas_thread
+        from spa_mj.studies.executors import one_blas_thread
 
-        with one_blas_thread():  # the same numbers as in a sweep, on any machine (spa_mj.executors)
+        with one_blas_thread():  # the same numbers as in a sweep, on any machine (spa_mj.studies.executors)
             if args.command in MODULE_COMMANDS:
                 return _command_module(MODULE_COMMANDS[args.command][0]).run(args)
             return COMMANDS[args.command](args)

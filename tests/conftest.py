@@ -16,7 +16,7 @@ import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-from spa_mj.assemble import assemble  # noqa: E402
+from spa_mj.run.assemble import assemble  # noqa: E402
 from spa_mj.engines.analytic import simulate as simulate_analytic  # noqa: E402
 from spa_mj.scenario import load_scenario  # noqa: E402
 

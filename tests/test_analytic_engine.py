@@ -6,13 +6,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from spa_mj import plant
-from spa_mj.assemble import assemble
+from spa_mj.model import plant
+from spa_mj.run.assemble import assemble
 from spa_mj.controllers.base import Controller
 from spa_mj.engines.analytic import simulate
-from spa_mj.metrics import compute_metrics
-from spa_mj.record import record_grid
-from spa_mj.signals import NoiseDisturbance
+from spa_mj.run.metrics import compute_metrics
+from spa_mj.engines.record import record_grid
+from spa_mj.model.signals import NoiseDisturbance
 
 from .conftest import run_analytic, scenario
 

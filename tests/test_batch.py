@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.engines import EngineError, simulate
 from spa_mj.engines.mujoco import CallbacksBusyError, installed_hooks, running
 from spa_mj.engines.mujoco import simulate as E_simulate
 from spa_mj.engines.mujoco.batch import group_key, iter_batch, run_batch
-from spa_mj.plant import Plant
+from spa_mj.model.plant import Plant
 from spa_mj.scenario import load_scenario
 
 RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")

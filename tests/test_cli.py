@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spa_mj import cli, results
+from spa_mj import cli
+from spa_mj.run import results
 from spa_mj.scenario import load_scenario, to_toml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -166,7 +167,7 @@ def test_failed_write_leaves_nothing_and_keeps_old_folder(tmp_path, monkeypatch,
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr("spa_mj.plots.plot_run", boom)
+    monkeypatch.setattr("spa_mj.run.plots.plot_run", boom)
     assert cli.main(args) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["spa-mj: internal error: RuntimeError: disk full"]
@@ -301,8 +302,8 @@ def test_unexpected_exception_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
 
 
 def test_reproduce_quiet_reaches_reproduce(tmp_path, monkeypatch, capsys):
-    """--quiet is handed to spa_mj.reproduce.reproduce (no progress), and left out without it."""
-    import spa_mj.reproduce as rep
+    """--quiet is handed to spa_mj.paper.reproduce.reproduce (no progress), and left out without it."""
+    import spa_mj.paper.reproduce as rep
 
     seen = []
 
@@ -332,7 +333,7 @@ def test_simulate_in_a_fresh_process_gives_the_sweeps_bits(tmp_path):
     """spa-mj simulate (a new process, BLAS not loaded before the command) and a sweep
     point of the same scenario: the same metrics and trajectory, bit for bit. (With
     OpenBLAS on two threads this scenario's rms error differs in its last digit.)"""
-    from spa_mj.sweep import run_sweep
+    from spa_mj.studies.sweep import run_sweep
 
     keys = {"sim.t_final": "0.3", "sim.t_steady": "0.1", "plant.k": "10.0"}
     env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
-from spa_mj.sweep import run_sweep
+from spa_mj.studies.sweep import run_sweep
 
 pytest.importorskip("distributed")
 
@@ -269,7 +269,7 @@ def _spawned_children(pid: int) -> list[int]:
     (["--executor", "dask", "--scheduler", "tcp://127.0.0.1:1"], "cannot reach the dask scheduler"),
 ])
 def test_bad_scheduler_exits_2_before_anything(tmp_path, capsys, monkeypatch, args, word):
-    import spa_mj.executors as executors
+    import spa_mj.studies.executors as executors
 
     monkeypatch.setattr(executors, "DASK_CONNECT_TIMEOUT", "1s")
     f = _study(tmp_path)
@@ -285,7 +285,7 @@ def test_a_dask_task_runs_one_point_at_a_time_per_process(monkeypatch, tmp_path)
     hooks are process-global), and each returns its folder's files."""
     import threading
 
-    import spa_mj.executors as executors
+    import spa_mj.studies.executors as executors
     from spa_mj import __version__
 
     active, peak = [0], [0]

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from spa_mj import engines
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.controllers.base import Controller
 from spa_mj.engines.outcome import Tape, exception_problem, state_problem, violations
-from spa_mj.plant import Plant
-from spa_mj.record import record_grid
+from spa_mj.model.plant import Plant
+from spa_mj.engines.record import record_grid
 from spa_mj.scenario import ScenarioError, load_scenario
 
 ENGINES = ["analytic", "mujoco"]

@@ -1,6 +1,6 @@
 """Linearization cross-checks: three routes, transitionFD, Hurwitz, ideal closed loop (docs/linearize.md).
 
-Every expected value here is derived independently of spa_mj.plant: the CMD's
+Every expected value here is derived independently of spa_mj.model.plant: the CMD's
 matrices from its energy form (M q'' + Cd q' + K q = F u, K from ½ k (θ1/gr − θ2)²),
 its poles from det(M s² + Cd s + K) expanded by hand, the rigid-body velocity
 gain from the steady-state torque balance.
@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from spa_mj import linearize as L
-from spa_mj.plant import CMDParams, Plant
+from spa_mj.model.plant import CMDParams, Plant
 from spa_mj.scenario import ScenarioError, load_scenario
 
 PAPER = dict(Jd=0.000425, Jl=0.3575, c11=0.004, c12=0.05, gr=4.0, k=8.45)
@@ -467,7 +467,7 @@ def test_docs_mention_every_key(paper_rep, tmp_path):
 
 
 def test_main_writes_a_linearize_results_folder(tmp_path, capsys):
-    from spa_mj.results import read_manifest
+    from spa_mj.run.results import read_manifest
 
     out = tmp_path / "lin"
     assert L.main(_sc(), as_json=False, out=out) == 0
@@ -485,7 +485,7 @@ def test_main_writes_a_linearize_results_folder(tmp_path, capsys):
 @pytest.mark.parametrize("what", ["user folder", "regular file"])
 def test_main_refuses_out_before_anything_runs(what, tmp_path, monkeypatch):
     from spa_mj.linearize import command
-    from spa_mj.results import OutFolderError
+    from spa_mj.run.results import OutFolderError
 
     def ran(*a, **k):
         raise AssertionError("the report was computed before --out was checked")

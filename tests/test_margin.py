@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from spa_mj import margin
+from spa_mj.studies import margin
 from spa_mj.cli import main
 
 
@@ -21,8 +21,8 @@ def _lqr_disturbance_case():
     the record grid on [t_steady, t_final] is A r, with r computed here from
     the frequency response alone.
     """
-    from spa_mj import plant as P
-    from spa_mj.assemble import assemble
+    from spa_mj.model import plant as P
+    from spa_mj.run.assemble import assemble
     from spa_mj.scenario import load_scenario
 
     sets = ['controller={kind = "lqr"}', "sim.t_final=3", "sim.t_steady=1"]
@@ -82,7 +82,7 @@ def test_default_tolerance_is_one_percent_of_the_range(capsys, monkeypatch):
 
 def _fake_execute(monkeypatch, metric_of, status_of=lambda v: "ok"):
     """Replace the runs by ``metric_of(value)``; returns the points asked for."""
-    import spa_mj.sweep
+    import spa_mj.studies.sweep
 
     asked = []
 
@@ -95,7 +95,7 @@ def _fake_execute(monkeypatch, metric_of, status_of=lambda v: "ok"):
                    "rms_error_ss": metric_of(v) if st == "ok" else None, "diverged_at": 1.0 if st != "ok" else None,
                    "wall_time_s": 0.0, **({"error": "boom"} if st == "failed" else {})}
 
-    monkeypatch.setattr(spa_mj.sweep, "execute", fake)
+    monkeypatch.setattr(spa_mj.studies.sweep, "execute", fake)
     return asked
 
 
@@ -247,12 +247,12 @@ def test_text_report_says_when_not_monotone(capsys, monkeypatch):
     (["--key", "plant.backlash", "--limit", "1", "--range", "0,1", "--set", "sim.nope=1"], "sim.nope"),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_runs(argv, words, capsys, monkeypatch, tmp_path):
-    import spa_mj.sweep
+    import spa_mj.studies.sweep
 
     def no_run(*a, **k):
         raise AssertionError("a run started")
 
-    monkeypatch.setattr(spa_mj.sweep, "execute", no_run)
+    monkeypatch.setattr(spa_mj.studies.sweep, "execute", no_run)
     out = tmp_path / "m"
     code = main(["margin", *argv, "--out", str(out)])
     cap = capsys.readouterr()
@@ -296,9 +296,9 @@ def test_out_folder_holds_margin_json_and_complete_runs(tmp_path, capsys):
 
 
 def test_a_foreign_out_folder_is_refused_before_running(tmp_path, capsys, monkeypatch):
-    import spa_mj.sweep
+    import spa_mj.studies.sweep
 
-    monkeypatch.setattr(spa_mj.sweep, "execute", lambda *a, **k: (_ for _ in ()).throw(AssertionError("ran")))
+    monkeypatch.setattr(spa_mj.studies.sweep, "execute", lambda *a, **k: (_ for _ in ()).throw(AssertionError("ran")))
     out = tmp_path / "mine"
     out.mkdir()
     (out / "notes.txt").write_text("keep", encoding="utf-8")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spa_mj import plant
-from spa_mj.assemble import assemble
-from spa_mj.rbf import PAPER_CENTERS, RBFLayer, auto_input_scale
-from spa_mj.surface import ErrorSurface, routh_hurwitz
+from spa_mj.model import plant
+from spa_mj.run.assemble import assemble
+from spa_mj.model.rbf import PAPER_CENTERS, RBFLayer, auto_input_scale
+from spa_mj.model.surface import ErrorSurface, routh_hurwitz
 
 from .conftest import scenario
 

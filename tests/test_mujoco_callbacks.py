@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.engines import mujoco as E
 from spa_mj.engines.mujoco.callbacks import HOOKS, installed_hooks
 from spa_mj.engines.mujoco.pycallbacks import PythonCallbacks
@@ -82,7 +82,7 @@ def test_exception_in_callback_restores_and_next_run_equals_fresh_process(tmp_pa
     code = (
         "import json, sys, numpy as np\n"
         "from spa_mj.engines import mujoco as E\n"
-        "from spa_mj.assemble import assemble\n"
+        "from spa_mj.run.assemble import assemble\n"
         "from spa_mj.scenario import load_scenario\n"
         f"sc = load_scenario({RUN1!r}, ['sim.integrator=Euler', 'sim.timestep=1e-5', "
         "'sim.t_final=0.05', 'sim.t_steady=0.025'])\n"

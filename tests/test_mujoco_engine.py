@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.controllers.base import EMPTY, Controller
 from spa_mj.engines import analytic as A
 from spa_mj.engines import mujoco as E
-from spa_mj.metrics import compute_metrics
+from spa_mj.run.metrics import compute_metrics
 from spa_mj.scenario import load_scenario
 
 #: The paper's run 1 (a file of the repository, found from this file, not from the cwd).

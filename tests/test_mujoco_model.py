@@ -15,9 +15,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from spa_mj import plant as P
+from spa_mj.model import plant as P
 from spa_mj.engines import mujoco as E
-from spa_mj.plant import CMDParams, Plant
+from spa_mj.model.plant import CMDParams, Plant
 from spa_mj.scenario import SimConfig, load_scenario
 
 #: Non-paper values as well, so that every edit is seen to take effect.
@@ -86,7 +86,7 @@ def test_tendon_damping_and_options(pl):
 def test_actuator_activation_follows_controller(kind, n_z, dyn):
     """The engine gives the motor actdim = controller.n_z in continuous mode, 0 in sampled
     mode (the model the run used is its extra["model_xml"]); compile_model takes n_act as given."""
-    from spa_mj.assemble import assemble
+    from spa_mj.run.assemble import assemble
 
     for mode, expect in (("continuous", n_z), ("sampled", 0)):
         sc = load_scenario(None, [f"controller.kind={kind}", "sim.engine=mujoco", f"sim.control_mode={mode}",

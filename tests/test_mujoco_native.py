@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.controllers import CONTROLLERS, ControllerConfig
 from spa_mj.engines import simulate
-from spa_mj.metrics import compute_metrics
-from spa_mj.results import metrics_document, write_results
+from spa_mj.run.metrics import compute_metrics
+from spa_mj.run.results import metrics_document, write_results
 from spa_mj.scenario import load_scenario
-from spa_mj.schema import Real, key, kind_key
-from spa_mj.surface import ErrorSurface
+from spa_mj.infra.schema import Real, key, kind_key
+from spa_mj.model.surface import ErrorSurface
 from tests.test_registry import ToyPD as _RegistryToyPD
 
 #: The paper's run 1, engaged preset (a file of the repository, found from this file).

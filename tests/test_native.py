@@ -33,10 +33,10 @@ from spa_mj.controllers import FullRBFController, IdealController, LQRController
 from spa_mj.engines.mujoco.model import build_spec, paper_indices, set_state, state_from_data
 from spa_mj.native import kernels as K
 from spa_mj.native import layout as L
-from spa_mj.plant import PAPER, CMDParams, Plant
-from spa_mj.rbf import PAPER_CENTERS, RBFLayer
-from spa_mj.signals import NoDisturbance, NoiseDisturbance, SineDisturbance, SineReference, StepDisturbance
-from spa_mj.surface import ErrorSurface
+from spa_mj.model.plant import PAPER, CMDParams, Plant
+from spa_mj.model.rbf import PAPER_CENTERS, RBFLayer
+from spa_mj.model.signals import NoDisturbance, NoiseDisturbance, SineDisturbance, SineReference, StepDisturbance
+from spa_mj.model.surface import ErrorSurface
 
 EPS = np.finfo(float).eps
 X_SCALE = np.array([0.5, 2.0, 3.0, 20.0])  # rad, rad/s, rad, rad/s: the size of a transient

@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from spa_mj import plant
-from spa_mj.assemble import assemble, make_controller
+from spa_mj.model import plant
+from spa_mj.run.assemble import assemble, make_controller
 from spa_mj.controllers import CONTROLLERS
 from spa_mj.engines import simulate
 from spa_mj.linearize import build_report
 from spa_mj.linearize.observed import closed_loop_observed
-from spa_mj.observer import C_MEASURED, Observed, euler_factor, lqe_gain, noise_input, place_gain
+from spa_mj.controllers.observer import C_MEASURED, Observed, euler_factor, lqe_gain, noise_input, place_gain
 from spa_mj.scenario import ScenarioError, load_scenario
 
 ENGAGED = Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml"

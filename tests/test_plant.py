@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from spa_mj import plant
-from spa_mj.plant import CMDParams
+from spa_mj.model import plant
+from spa_mj.model.plant import CMDParams
 
 OTHER = CMDParams(Jd=0.0011, Jl=0.21, c11=0.013, c12=0.09, gr=2.5, k=5.3)
 
@@ -97,7 +97,7 @@ def test_output_derivatives_match_numerical_derivatives():
 
 def test_flat_feedforward_tracks_open_loop():
     """From the consistent initial state, Td_ff alone makes the load follow xd to 1e-6 rad."""
-    from spa_mj.signals import SineReference
+    from spa_mj.model.signals import SineReference
 
     p = plant.PAPER
     ref = SineReference(1.0, 1.0)

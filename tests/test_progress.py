@@ -1,4 +1,4 @@
-"""spa_mj.progress.Progress: plain lines off a terminal, a tqdm bar on one, nothing when quiet."""
+"""spa_mj.infra.progress.Progress: plain lines off a terminal, a tqdm bar on one, nothing when quiet."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import re
 import pytest
 
 from spa_mj import cli
-from spa_mj.progress import Progress
+from spa_mj.infra.progress import Progress
 
 
 class _Tty(io.StringIO):
@@ -33,7 +33,7 @@ def test_plain_lines_when_the_stream_is_not_a_terminal():
 
 
 def test_rate_and_eta_count_only_points_that_ran(monkeypatch):
-    import spa_mj.progress as progress
+    import spa_mj.infra.progress as progress
 
     clock = [100.0]
     monkeypatch.setattr(progress.time, "monotonic", lambda: clock[0])

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from spa_mj import plant
-from spa_mj.assemble import assemble, make_controller, make_disturbance
+from spa_mj.model import plant
+from spa_mj.run.assemble import assemble, make_controller, make_disturbance
 from spa_mj.controllers import CONTROLLERS, Controller, ControllerConfig
-from spa_mj.registry import Registry, UnknownKind
+from spa_mj.infra.registry import Registry, UnknownKind
 from spa_mj.scenario import ScenarioError, load_scenario
-from spa_mj.schema import Real, key, kind_key
-from spa_mj.signals import DISTURBANCES, Disturbance, DisturbanceConfig
-from spa_mj.surface import ErrorSurface
+from spa_mj.infra.schema import Real, key, kind_key
+from spa_mj.model.signals import DISTURBANCES, Disturbance, DisturbanceConfig
+from spa_mj.model.surface import ErrorSurface
 
 # ------------------------------------------------------------------ the toy kinds
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from spa_mj import cli
-from spa_mj.reproduce import RUNS
+from spa_mj.paper.reproduce import RUNS
 
 
 def test_reproduce_quick_writes_report(tmp_path, capsys):
@@ -36,7 +36,7 @@ def _check_fixed_scale(out, summary, by):
     = 10 σ5 at ε = 0.1, σ1..4 = 1 (|x(0)| <= b); every fixed run's scenario.toml holds
     that list; with it run 1 is run1_engaged again, while ε, which the auto preset
     cancels, now changes the result."""
-    from spa_mj.assemble import assemble
+    from spa_mj.run.assemble import assemble
     from spa_mj.scenario import load_scenario
 
     sigma = summary["fixed_input_scale"]
@@ -67,7 +67,7 @@ def test_reproduce_survives_a_diverged_run(tmp_path, monkeypatch, capsys):
     """A run that diverges (here at t = 0: x0 = 0.5 rad beyond a 0.1 bound) is a result:
     the folder is complete, the report marks it and says which claims it leaves
     unmeasured, summary.json holds nulls (never NaN), and the exit status is 1."""
-    from spa_mj import reproduce as rp
+    from spa_mj.paper import reproduce as rp
 
     runs = (rp.RUNS[2], rp.Run("blowup", "forced to diverge", 0.1, 10.0, 10.0, "auto",
                                extra=("sim.divergence_bound=0.1",)))
@@ -92,7 +92,7 @@ def test_reproduce_survives_a_diverged_run(tmp_path, monkeypatch, capsys):
 
 def test_reproduce_quiet_prints_nothing(tmp_path, monkeypatch, capsys):
     """``quiet=True``: neither the per-run lines nor a progress counter."""
-    from spa_mj import reproduce as rp
+    from spa_mj.paper import reproduce as rp
 
     monkeypatch.setattr(rp, "RUNS", (rp.RUNS[2],))  # run1_engaged
     lines = []

@@ -1,6 +1,6 @@
 """The plumbing under every command: metrics on hand-built records (closed forms),
-the record grid, output folders (spa_mj.folders: manifest, replacement rules,
-claims, races, ``kill -9``) and the files of one run (spa_mj.results)."""
+the record grid, output folders (spa_mj.infra.folders: manifest, replacement rules,
+claims, races, ``kill -9``) and the files of one run (spa_mj.run.results)."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
-from spa_mj.metrics import compute_metrics, trapezoid
-from spa_mj.record import Record, record_grid
-from spa_mj.results import MANIFEST, OutFolderError, atomic_folder, read_manifest, write_results, write_text_atomic
+from spa_mj.run.metrics import compute_metrics, trapezoid
+from spa_mj.engines.record import Record, record_grid
+from spa_mj.run.results import MANIFEST, OutFolderError, atomic_folder, read_manifest, write_results, write_text_atomic
 from spa_mj.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -217,7 +217,7 @@ def test_an_exception_leaves_the_earlier_output_and_no_temporary(tmp_path):
 def test_a_failed_rename_restores_the_earlier_output(tmp_path, monkeypatch):
     out = tmp_path / "out"
     _publish(out, {"a.txt": "1"})
-    import spa_mj.folders as folders
+    import spa_mj.infra.folders as folders
 
     real = os.rename
 

@@ -20,13 +20,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.engines import analytic as A
 from spa_mj.engines import simulate
 from spa_mj.engines.mujoco import compile_model
 from spa_mj.engines.mujoco import simulate as mj_simulate
-from spa_mj.metrics import compute_metrics
-from spa_mj.plant import Plant
+from spa_mj.run.metrics import compute_metrics
+from spa_mj.model.plant import Plant
 from spa_mj.scenario import ScenarioError, load_scenario
 
 RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")
@@ -140,7 +140,7 @@ def test_saturation_metrics_from_their_definitions():
 
 
 def test_results_folder_keeps_applied_and_commanded(tmp_path):
-    from spa_mj.results import write_results
+    from spa_mj.run.results import write_results
 
     sc = on_mujoco(scenario("lqr", 2.0, "sensor.encoder_counts=1024", t_final=0.2), "Euler", 1e-5)
     r = simulate(assemble(sc))

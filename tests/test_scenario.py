@@ -23,9 +23,9 @@ from spa_mj.scenario import (
     to_toml,
 )
 from spa_mj.scenario.docs import markdown
-from spa_mj.schema import Boolean, Choice, Either, Integer, ListOf, Real, is_subsection, keys_of
-from spa_mj.signals import DISTURBANCES
-from spa_mj.tomlfile import MAX_BYTES, MAX_DEPTH, read_toml
+from spa_mj.infra.schema import Boolean, Choice, Either, Integer, ListOf, Real, is_subsection, keys_of
+from spa_mj.model.signals import DISTURBANCES
+from spa_mj.infra.tomlfile import MAX_BYTES, MAX_DEPTH, read_toml
 
 DOCS = os.path.join(os.path.dirname(__file__), "..", "docs", "scenario.md")
 

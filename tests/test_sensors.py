@@ -1,6 +1,6 @@
 """The sensor layer (``[sensor]``): encoders, held noise, delay, differenced velocities.
 
-Checked against the definitions in spa_mj/sensors.py and docs/drive.md, from
+Checked against the definitions in spa_mj/model/sensors.py and docs/drive.md, from
 the tape: the controller's measurement is recomputed independently from the
 true states the record holds. The native callbacks quantise in the kernel
 (bit-identical to the Python callbacks); noise in continuous mode falls back
@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.engines import analytic as A
 from spa_mj.engines import simulate
 from spa_mj.scenario import ScenarioError, load_scenario
-from spa_mj.sensors import Sensor
+from spa_mj.model.sensors import Sensor
 
 RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")
 LQR = 'controller={kind="lqr"}'

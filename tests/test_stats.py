@@ -1,4 +1,4 @@
-"""spa_mj.stats: the study statistics against independent numpy computations and hand-made cases."""
+"""spa_mj.studies.stats: the study statistics against independent numpy computations and hand-made cases."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from spa_mj.stats import cvar, metric_stats, study_stats, tail_size, value_label
+from spa_mj.studies.stats import cvar, metric_stats, study_stats, tail_size, value_label
 
 
 def test_cvar95_hand_made_cases():

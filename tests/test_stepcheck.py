@@ -15,10 +15,11 @@ import json
 import numpy as np
 import pytest
 
-from spa_mj import cli, stepcheck
-from spa_mj.assemble import assemble
+from spa_mj import cli
+from spa_mj.run import stepcheck
+from spa_mj.run.assemble import assemble
 from spa_mj.engines import simulate, unsupported
-from spa_mj.metrics import compute_metrics
+from spa_mj.run.metrics import compute_metrics
 from spa_mj.scenario import ScenarioError
 
 from .conftest import scenario

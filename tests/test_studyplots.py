@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from spa_mj import studyplots
-from spa_mj.studyplots import build_study_figure, key_unit, write_study_figures
+from spa_mj.studies import studyplots
+from spa_mj.studies.studyplots import build_study_figure, key_unit, write_study_figures
 
 B = [0.0, 0.002, 0.01]
 F = [0.0, 0.01, 0.05, 0.1]

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
-from spa_mj.results import study_folder
+from spa_mj.run.results import study_folder
 from spa_mj.scenario import ScenarioError
-from spa_mj.sweep import MAX_POINTS, load_sweep, point_id, run_sweep
+from spa_mj.studies.sweep import MAX_POINTS, load_sweep, point_id, run_sweep
 
 SHORT = '[set]\n"sim.t_final" = 0.5\n"sim.t_steady" = 0.25\n'
 QUIET = {"quiet": True}
@@ -300,7 +300,7 @@ def test_random_distributions_are_seeded_and_drawn_key_after_key(tmp_path):
 
 def test_distribution_samples_have_their_moments():
     """4000 draws: the normal's mean and std, the loguniform's log-uniform spread, inside bounds."""
-    from spa_mj.design import random_points
+    from spa_mj.studies.design import random_points
 
     n = 4000
     pts, design = random_points(Path("x.toml"), {"n": n, "seed": 5, "a": {"mean": 2.0, "std": 0.5},
@@ -369,7 +369,7 @@ def test_summary_holds_points_and_their_statistics(tmp_path):
 
 
 def test_plots_write_the_study_figures_into_the_manifest(tmp_path):
-    pytest.importorskip("spa_mj.studyplots")
+    pytest.importorskip("spa_mj.studies.studyplots")
     f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [8.0, 9.0]\n')
     out = tmp_path / "out"
     run_sweep(f, out, executor="serial", plots=True, **QUIET)

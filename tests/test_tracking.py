@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.engines import analytic as A
 from spa_mj.engines.outcome import lost_track_at
-from spa_mj.metrics import compute_metrics
+from spa_mj.run.metrics import compute_metrics
 from spa_mj.scenario import ScenarioError, load_scenario
 
 RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")

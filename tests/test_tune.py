@@ -129,8 +129,8 @@ def test_failed_trial_scores_inf(tmp_path, capsys):
 
 
 def test_folder_of_another_problem_and_concurrent_writer_refused(tmp_path, capsys):
-    from spa_mj.folders import study_folder
-    from spa_mj.tune.output import FILES
+    from spa_mj.infra.folders import study_folder
+    from spa_mj.studies.tune.output import FILES
 
     tune = _write(tmp_path, LINEAR)
     out = tmp_path / "s"
@@ -202,8 +202,8 @@ def test_bad_options_exit_2(tmp_path, capsys, argv):
 
 def test_element_parameter_and_runs_cap(tmp_path, capsys):
     """An element key sets one entry of a list key; trials x variants is capped per invocation."""
-    from spa_mj.tune import MAX_RUNS
-    from spa_mj.tune.spec import load_tuning
+    from spa_mj.studies.tune import MAX_RUNS
+    from spa_mj.studies.tune.spec import load_tuning
 
     text = ('objective = "iae"\n[set]\n"controller" = {kind = "lqr"}\n[variants]\nn = 20\n"plant.k" = [7.0, 9.0]\n'
             '[space]\n"controller.lqr_q[0]" = {low = 100.0, high = 1e5, log = true}\n')
@@ -218,10 +218,10 @@ def test_element_parameter_and_runs_cap(tmp_path, capsys):
 def test_trial_left_running_is_finished_next_time(tmp_path, capsys):
     """A trial asked but never told (an interrupted invocation) is evaluated with its recorded
     values at the start of the next invocation, and counts beside the new ones."""
-    from spa_mj.folders import study_folder
-    from spa_mj.tune.output import FILES
-    from spa_mj.tune.spec import load_tuning
-    from spa_mj.tune.study import open_study
+    from spa_mj.infra.folders import study_folder
+    from spa_mj.studies.tune.output import FILES
+    from spa_mj.studies.tune.spec import load_tuning
+    from spa_mj.studies.tune.study import open_study
 
     tune = _write(tmp_path, LINEAR)
     spec = load_tuning(tune)
@@ -267,7 +267,7 @@ seed = 1
     best = min(rows, key=lambda r: float(r["value"]))
     vals = [float(best["rms_error_ss[v0]"]), float(best["rms_error_ss[v1]"])]
     assert float(best["value"]) == max(vals)  # CVaR95 of 2 values is the worse one
-    from spa_mj.tune.spec import load_tuning
+    from spa_mj.studies.tune.spec import load_tuning
 
     var = load_tuning(tmp_path / "t.toml").variants[1]
     sets = [x for k, v in var.items() for x in ("--set", f"{k}={v!r}")]

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from spa_mj.assemble import assemble
+from spa_mj.run.assemble import assemble
 from spa_mj.engines import simulate
-from spa_mj.metrics import compute_metrics
-from spa_mj.plots import pyplot
+from spa_mj.run.metrics import compute_metrics
+from spa_mj.run.plots import pyplot
 from spa_mj.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -32,10 +32,22 @@ import json
 import sys
 import time
 
-from .core import Figure, Goal, OtherCpu, Pair, PairResult, Plan, Side, load_1min, machine, measure_pair, run_plan
-from .eval_figs import analytic_plan, eval_plans
-from .mujoco_figs import paper_run_plan, step_plans, threads_plans
-from .report import document, figure_lines, footer_lines, header_lines
+from spa_mj.bench.core import (
+    Figure,
+    Goal,
+    OtherCpu,
+    Pair,
+    PairResult,
+    Plan,
+    Side,
+    load_1min,
+    machine,
+    measure_pair,
+    run_plan,
+)
+from spa_mj.bench.eval_figs import analytic_plan, eval_plans
+from spa_mj.bench.mujoco_figs import paper_run_plan, step_plans, threads_plans
+from spa_mj.bench.report import document, figure_lines, footer_lines, header_lines
 
 __all__ = ["GROUPS", "REPEAT_RANGE", "Side", "Pair", "Plan", "PairResult", "Goal", "Figure", "measure_pair",
            "run_plan", "plans", "run", "main"]
@@ -83,7 +95,7 @@ def plans(quick: bool = False, only=None) -> list[Plan]:
 
 
 def _default_timestep() -> float:
-    from ..scenario import load_scenario
+    from spa_mj.scenario import load_scenario
 
     return float(load_scenario(None, []).sim.timestep)
 

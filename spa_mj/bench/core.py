@@ -378,7 +378,7 @@ def machine() -> dict:
         usable = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         usable = os.cpu_count()
-    from .. import __version__
+    from spa_mj import __version__
 
     return {
         "cpu_count": os.cpu_count(),

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..assemble import assemble
-from ..scenario import load_scenario
-from .core import Pair, Plan, Side
+from spa_mj.run.assemble import assemble
+from spa_mj.scenario import load_scenario
+from spa_mj.bench.core import Pair, Plan, Side
 
 __all__ = ["CENTRES", "eval_plans", "analytic_plan", "operating_points"]
 
@@ -53,7 +53,7 @@ def operating_points(t_final: float, n: int = 256) -> tuple[np.ndarray, np.ndarr
     """
     key = float(t_final)
     if key not in _POINTS:
-        from ..engines.analytic import simulate
+        from spa_mj.engines.analytic import simulate
 
         sc = load_scenario(None, [_ENGAGED, f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}"])
         rec = simulate(assemble(sc))
@@ -98,8 +98,8 @@ def _compiled_loop():
 
 
 def _compiled_side(kind: str, m: int, n: int, points) -> Side:
-    from .. import native
-    from ..native import layout as L
+    from spa_mj import native
+    from spa_mj.native import layout as L
 
     a = _controller(kind, m)
     c = a.controller
@@ -163,7 +163,7 @@ def analytic_plan(t_final: float) -> Plan:
     """Analytic engine: full_rbf / SPA wall time (``record.wall_time_s``) of a ``t_final`` s run."""
 
     def build() -> Pair:
-        from ..engines.analytic import simulate
+        from spa_mj.engines.analytic import simulate
 
         stopped: list[str] = []
 

@@ -20,9 +20,9 @@ from concurrent.futures import ThreadPoolExecutor
 import mujoco
 import numpy as np
 
-from ..assemble import assemble
-from ..scenario import load_scenario
-from .core import Goal, Pair, Plan, Side
+from spa_mj.run.assemble import assemble
+from spa_mj.scenario import load_scenario
+from spa_mj.bench.core import Goal, Pair, Plan, Side
 
 __all__ = ["step_plans", "paper_run_plan", "threads_plans", "STEP_GOALS", "RUN_GOAL", "THREADS_GOAL"]
 
@@ -37,7 +37,7 @@ _ENGAGED = "controller.rbf.input_scale=auto"
 
 
 def _mj():
-    from ..engines import mujoco as mj
+    from spa_mj.engines import mujoco as mj
 
     return mj
 
@@ -55,7 +55,7 @@ class _Rig:
     """
 
     def __init__(self, a):
-        from .. import native
+        from spa_mj import native
 
         mj = _mj()
         self.a = a
@@ -98,7 +98,7 @@ class _Rig:
             out.append("the state became non-finite")
         if run is not None and run.nonfinite[0]:
             out.append(f"{run.nonfinite[0]} non-finite controller evaluations")
-        from ..engines.mujoco.loops import warning_counts
+        from spa_mj.engines.mujoco.loops import warning_counts
 
         warned = warning_counts(d)
         if warned:
@@ -120,7 +120,7 @@ def step_plans(nstep: dict[str, int]) -> list[Plan]:
 
             def sides(kind=kind, integ=integ, n=int(nstep[integ]), rig=rig):
                 if not rig:
-                    from ..engines.mujoco.pycallbacks import PythonCallbacks
+                    from spa_mj.engines.mujoco.pycallbacks import PythonCallbacks
 
                     r = _Rig(_assembly(f"controller.kind={kind}", f"sim.integrator={integ}", _ENGAGED))
                     bare, _ = r.data()
@@ -156,7 +156,7 @@ def paper_run_plan(t_final: float) -> Plan:
     """
 
     def build() -> Pair:
-        from ..engines import simulate
+        from spa_mj.engines import simulate
 
         mj = _mj()
         sc = load_scenario(None, ["sim.engine=mujoco", "sim.callbacks=native",
@@ -226,7 +226,7 @@ def threads_plans(nstep: int, t_final: float) -> list[Plan]:
 
 
 def _batch_pair(t_final: float, driver: str) -> Pair:
-    from ..engines.mujoco.batch import run_batch
+    from spa_mj.engines.mujoco.batch import run_batch
 
     over = (f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}", "sim.callbacks=native", _ENGAGED)
     points = [_assembly(*over, f"controller.gamma={g:g}") for g in (5.0, 10.0, 20.0, 40.0)]

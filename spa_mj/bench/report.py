@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .core import Figure, finite_or_none
+from spa_mj.bench.core import Figure, finite_or_none
 
 __all__ = ["fmt_time", "header_lines", "figure_lines", "footer_lines", "document", "goals_summary"]
 

@@ -7,13 +7,14 @@ factory). Adding a controller is one new module ending in
 user before the scenario is loaded).
 """
 
-from .base import CONTROLLERS, Controller, ControllerConfig
-from .spa import SPAConfig, SPAController  # registration order = the order kinds are listed
-from .full_rbf import FullRBFConfig, FullRBFController
-from .ideal import IdealConfig, IdealController
-from .lqr import LQRConfig, LQRController
-from .network import NetworkConfig, RBFConfig
-from .pid import PIDConfig, PIDController
+from spa_mj.controllers.base import Controller, ControllerConfig
+from spa_mj.controllers.registry import CONTROLLERS
+from spa_mj.controllers.spa import SPAConfig, SPAController  # registration order = the order kinds are listed
+from spa_mj.controllers.full_rbf import FullRBFConfig, FullRBFController
+from spa_mj.controllers.ideal import IdealConfig, IdealController
+from spa_mj.controllers.lqr import LQRConfig, LQRController
+from spa_mj.controllers.network import NetworkConfig, RBFConfig
+from spa_mj.controllers.pid import PIDConfig, PIDController
 
 __all__ = [
     "CONTROLLERS",

@@ -1,4 +1,4 @@
-"""The controller interface shared by both engines, its config base and registry.
+"""The controller interface shared by both engines and its config base.
 
 A controller is a small object with an explicit state ``z`` (the adaptive
 parameters, plus any filter states) and pure functions of ``(t, x, z)``:
@@ -14,34 +14,29 @@ callbacks. Controllers never hold time, plant state or history of their own.
 
 Every kind has a config dataclass (derived from :class:`ControllerConfig`:
 the common keys ``kind``, ``c`` and the estimator keys) and a factory
-``factory(sc, reference) -> Controller``, registered in :data:`CONTROLLERS`
-next to its definition. :data:`CONTROLLERS` wraps every factory so that
+``factory(sc, reference) -> Controller``, registered in :data:`~spa_mj.controllers.registry.CONTROLLERS`
+next to its definition (:mod:`spa_mj.controllers.registry`), which wraps every factory so that
 ``controller.estimator = "observer"`` puts the built controller behind a
-Luenberger observer (:class:`spa_mj.observer.Observed`, docs/equations.md
+Luenberger observer (:class:`spa_mj.controllers.observer.Observed`, docs/equations.md
 §10); nothing else has to know about the estimator.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ScenarioError
-from ..registry import Registry
-from ..schema import Choice, ListOf, Real, Section, key, kind_key
-from ..surface import floats4
+from spa_mj.infra.errors import ScenarioError
+from spa_mj.infra.schema import Choice, ListOf, Real, Section, key, kind_key
+from spa_mj.model.surface import floats4
 
 __all__ = [
     "Controller",
     "ControllerConfig",
-    "ControllerRegistry",
-    "CONTROLLERS",
     "EMPTY",
     "eps_key",
-    "with_estimator",
     "DEFAULT_OBSERVER_POLES",
     "DEFAULT_OBSERVER_NOISE",
 ]
@@ -70,46 +65,6 @@ DEFAULT_OBSERVER_NOISE = (1.0, 1e-4, 2e-10, 2e-10)
 
 #: Bound on |observer pole|, 1/s.
 OBSERVER_POLE_BOUND = 1e6
-
-
-def with_estimator(factory):
-    """``factory`` followed by the estimator its scenario's ``controller.estimator`` asks for.
-
-    With ``"state"`` (the default, and for a config without the key) the
-    factory's controller is returned as built; with ``"observer"`` it is
-    wrapped by :func:`spa_mj.observer.make_observed` (a Luenberger observer on
-    the nominal model feeding the controller its estimate of ``x``).
-    The original factory is ``__wrapped__``.
-    """
-
-    @functools.wraps(factory)
-    def build(sc, reference):
-        inner = factory(sc, reference)
-        if getattr(sc.controller, "estimator", "state") != "observer":
-            return inner
-        from ..observer import make_observed
-
-        return make_observed(sc, inner)
-
-    return build
-
-
-class ControllerRegistry(Registry):
-    """The controller kinds: a :class:`~spa_mj.registry.Registry` whose factories
-    honour ``controller.estimator`` (:func:`with_estimator`).
-
-    Every path that builds a controller from a scenario (assembly, the
-    scenario's trial build at validation, linearize) goes through
-    ``get(kind).factory``, so the observer is built and checked on all of them.
-    """
-
-    def register(self, kind, config_cls, factory) -> None:
-        """As :meth:`Registry.register`; the stored factory is ``with_estimator(factory)``."""
-        super().register(kind, config_cls, with_estimator(factory) if callable(factory) else factory)
-
-
-#: ``controller.kind`` -> (config class, factory ``(sc, reference) -> Controller``).
-CONTROLLERS = ControllerRegistry("controller.kind")
 
 
 @dataclass(frozen=True)

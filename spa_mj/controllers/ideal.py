@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..schema import kind_key
-from ..surface import ErrorSurface, floats4
-from .base import CONTROLLERS, EMPTY, Controller, ControllerConfig, eps_key
+from spa_mj.infra.schema import kind_key
+from spa_mj.model.surface import ErrorSurface, floats4
+from spa_mj.controllers.base import EMPTY, Controller, ControllerConfig, eps_key
+from spa_mj.controllers.registry import CONTROLLERS
 
 __all__ = ["IdealController", "IdealConfig", "make_ideal"]
 

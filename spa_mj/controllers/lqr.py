@@ -6,10 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import plant as _plant
-from ..schema import ListOf, Real, key, kind_key
-from ..surface import ErrorSurface
-from .base import CONTROLLERS, EMPTY, Controller, ControllerConfig
+from spa_mj.model import plant as _plant
+from spa_mj.infra.schema import ListOf, Real, key, kind_key
+from spa_mj.model.surface import ErrorSurface
+from spa_mj.controllers.base import EMPTY, Controller, ControllerConfig
+from spa_mj.controllers.registry import CONTROLLERS
 
 __all__ = ["LQRController", "LQRConfig", "make_lqr", "DEFAULT_Q", "DEFAULT_R"]
 
@@ -23,7 +24,7 @@ class LQRController(Controller):
     """``u = Td_ff - K (x - x_ref)`` with ``K`` from ``control.lqr(A, B, Q, R)``.
 
     ``x_ref`` and ``Td_ff`` come from the flat output ``y = θ2`` of the
-    nominal model (:func:`spa_mj.plant.flat_reference`), so that with a
+    nominal model (:func:`spa_mj.model.plant.flat_reference`), so that with a
     perfect model and no disturbance ``x = x_ref`` is an exact solution.
 
     Parameters

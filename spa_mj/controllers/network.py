@@ -1,7 +1,7 @@
 """The RBF network settings shared by the network controllers (``spa``, ``full_rbf``).
 
 ``[controller.rbf]`` belongs to these kinds only. The layer itself is
-:class:`spa_mj.rbf.RBFLayer`; this module turns the validated keys into one,
+:class:`spa_mj.model.rbf.RBFLayer`; this module turns the validated keys into one,
 including the ``"auto"`` input-scaling preset (docs/equations.md §5).
 """
 
@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ScenarioError
-from ..rbf import MAX_NODES, N_INPUTS, PAPER_CENTERS, PAPER_WIDTH, RBFLayer, auto_input_scale
-from ..schema import Choice, Either, ListOf, Real, Section, key, subsection
-from ..surface import ErrorSurface
-from .base import ControllerConfig, eps_key
+from spa_mj.infra.errors import ScenarioError
+from spa_mj.model.rbf import MAX_NODES, N_INPUTS, PAPER_CENTERS, PAPER_WIDTH, RBFLayer, auto_input_scale
+from spa_mj.infra.schema import Choice, Either, ListOf, Real, Section, key, subsection
+from spa_mj.model.surface import ErrorSurface
+from spa_mj.controllers.base import ControllerConfig, eps_key
 
 __all__ = ["RBFConfig", "NetworkConfig", "input_scale", "make_layer"]
 

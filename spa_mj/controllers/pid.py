@@ -6,9 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..schema import Real, key, kind_key
-from ..surface import ErrorSurface
-from .base import CONTROLLERS, Controller, ControllerConfig
+from spa_mj.infra.schema import Real, key, kind_key
+from spa_mj.model.surface import ErrorSurface
+from spa_mj.controllers.base import Controller, ControllerConfig
+from spa_mj.controllers.registry import CONTROLLERS
 
 __all__ = ["PIDController", "PIDConfig", "make_pid", "DEFAULT_GAINS"]
 

@@ -6,10 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..schema import Real, key, kind_key
-from ..surface import ErrorSurface
-from .base import CONTROLLERS, Controller
-from .network import NetworkConfig, make_layer
+from spa_mj.infra.schema import Real, key, kind_key
+from spa_mj.model.surface import ErrorSurface
+from spa_mj.controllers.base import Controller
+from spa_mj.controllers.registry import CONTROLLERS
+from spa_mj.controllers.network import NetworkConfig, make_layer
 
 __all__ = ["SPAController", "SPAConfig", "make_spa"]
 

@@ -1,8 +1,8 @@
-"""Engines: integrate a closed loop and return a :class:`~spa_mj.record.Record`.
+"""Engines: integrate a closed loop and return a :class:`~spa_mj.engines.record.Record`.
 
 ``analytic`` integrates the ODE of docs/equations.md §1 with SciPy;
 ``mujoco`` runs models/cmd.xml with the controller in actuator callbacks.
-Both take an :class:`~spa_mj.assemble.Assembly`, call the same controller
+Both take an :class:`~spa_mj.run.assemble.Assembly`, call the same controller
 object and end every run under the same outcome contract
 (:mod:`spa_mj.engines.outcome`). docs/engines.md describes them.
 
@@ -13,105 +13,9 @@ it), raising :class:`~spa_mj.scenario.ScenarioError` with one line.
 
 from __future__ import annotations
 
-import math
+from spa_mj.engines.support import EngineError, check_supported, max_mujoco_steps, require_supported, unsupported
 
 __all__ = ["simulate", "check_supported", "require_supported", "unsupported", "EngineError", "max_mujoco_steps"]
-
-
-class EngineError(RuntimeError):
-    """An engine could not run a (valid, supported) scenario."""
-
-
-def max_mujoco_steps() -> float:
-    """The most ``mj_step`` calls one MuJoCo run may ask for, ``t_final / timestep``.
-
-    The scenario's documented work limit ``LIMITS["mujoco_steps"]``
-    (docs/scenario.md), one source for validation and engine.
-    """
-    from ..scenario import LIMITS
-
-    return float(LIMITS["mujoco_steps"])
-
-
-def _whole(a: float, b: float) -> int | None:
-    """``a / b`` when it is a whole number >= 1 (to 1e-9 relative), else None."""
-    q = a / b
-    if not math.isfinite(q):
-        return None
-    n = round(q)
-    return n if n >= 1 and abs(n * b - a) <= 1e-9 * max(abs(a), b) else None
-
-
-def unsupported(plant, sim, engine: str | None = None) -> str | None:
-    """Why the engine cannot run this plant and these settings, or None.
-
-    Parameters
-    ----------
-    plant : Plant
-    sim : SimConfig
-    engine : {"analytic", "mujoco"}, optional
-        The engine to ask about; default ``sim.engine``.
-
-    The rules: the analytic engine has no Coulomb friction and runs
-    continuous control only; on MuJoCo, ``sim.timestep`` must divide
-    ``sim.record_dt`` and ``sim.t_final`` into whole steps, in sampled mode
-    also ``sim.control_period``, and ``t_final / timestep`` may not exceed
-    :func:`max_mujoco_steps`.
-    """
-    engine = sim.engine if engine is None else engine
-    if engine == "analytic":
-        if plant.has_friction:
-            return ("plant.drive_friction/load_friction need sim.engine = 'mujoco' "
-                    "(the analytic engine has no Coulomb friction)")
-        if sim.control_mode != "continuous":
-            return f"sim.control_mode = '{sim.control_mode}' needs sim.engine = 'mujoco'"
-        return None
-    if engine == "mujoco":
-        h = float(sim.timestep)
-        if _whole(sim.record_dt, h) is None:
-            return f"sim.timestep = {h:g} must divide sim.record_dt = {sim.record_dt:g} into whole steps (mujoco engine)"
-        steps = _whole(sim.t_final, h)
-        if steps is None:
-            return f"sim.timestep = {h:g} must divide sim.t_final = {sim.t_final:g} into whole steps (mujoco engine)"
-        if steps > max_mujoco_steps():
-            return (f"sim.t_final / sim.timestep = {steps:.3g} MuJoCo steps exceeds the limit of "
-                    f"{max_mujoco_steps():.3g} (mujoco engine)")
-        if sim.control_mode == "sampled" and _whole(sim.control_period, h) is None:
-            return (f"sim.control_period = {sim.control_period:g} must be a whole number of "
-                    f"sim.timestep = {h:g} (mujoco engine)")
-        return None
-    return f"sim.engine = {engine!r} is not an engine (analytic, mujoco)"
-
-
-def _refuse(problem: str, where: str | None) -> None:
-    from ..scenario import ScenarioError
-
-    raise ScenarioError(f"{where}: {problem}" if where else problem)
-
-
-def check_supported(scenario) -> None:
-    """Refuse a valid scenario its engine cannot run, before anything runs.
-
-    Raises
-    ------
-    ScenarioError
-        One line naming the key (see :func:`unsupported`), prefixed by the
-        scenario's source.
-    """
-    problem = unsupported(scenario.plant.model, scenario.sim)
-    if problem is not None:
-        _refuse(problem, getattr(scenario, "source", None))
-
-
-def require_supported(assembly, engine: str | None = None) -> None:
-    """:func:`check_supported` on what an assembly will run (``assembly.plant``, ``assembly.sim``).
-
-    ``engine`` is the engine that will run it (default ``assembly.sim.engine``):
-    each engine's own ``simulate`` asks about itself.
-    """
-    problem = unsupported(assembly.plant, assembly.sim, engine)
-    if problem is not None:
-        _refuse(problem, getattr(assembly.scenario, "source", None))
 
 
 def simulate(assembly):
@@ -124,7 +28,7 @@ def simulate(assembly):
     """
     require_supported(assembly)
     if assembly.sim.engine == "analytic":
-        from .analytic import simulate as run
+        from spa_mj.engines.analytic import simulate as run
     else:
-        from .mujoco import simulate as run
+        from spa_mj.engines.mujoco import simulate as run
     return run(assembly)

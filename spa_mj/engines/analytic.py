@@ -37,10 +37,10 @@ import time
 import numpy as np
 import scipy.integrate
 
-from .. import plant as _plant
-from ..record import Record, record_grid
-from . import require_supported
-from .outcome import FP_ERRORS, FP_RAISE, Tape, exception_problem, finish, state_problem
+from spa_mj.model import plant as _plant
+from spa_mj.engines.record import Record, record_grid
+from spa_mj.engines.support import require_supported
+from spa_mj.engines.outcome import FP_ERRORS, FP_RAISE, Tape, exception_problem, finish, state_problem
 
 __all__ = ["simulate", "closed_loop_rhs"]
 

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from ..record import Record, make_record
+from spa_mj.engines.record import Record, make_record
 
 __all__ = ["FP_ERRORS", "FP_RAISE", "state_problem", "exception_problem", "Tape", "finish", "violations",
            "lost_track_at"]
@@ -189,7 +189,7 @@ def violations(record: Record, sim) -> list[str]:
     while integrating on from it; every kept point has finite ``x``, ``z``,
     ``u`` and ``max |x_i| <= divergence_bound``.
     """
-    from ..record import record_grid
+    from spa_mj.engines.record import record_grid
 
     out = []
     grid = record_grid(sim.t_final, sim.record_dt)
@@ -260,7 +260,7 @@ def lost_track_at(t, e, t_steady: float, max_error: float) -> float | None:
 
 def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | None = None,
            setup_time_s: float = 0.0, peak_abs_u: float | None = None) -> Record:
-    """The :class:`~spa_mj.record.Record` of a run under the outcome contract.
+    """The :class:`~spa_mj.engines.record.Record` of a run under the outcome contract.
 
     Computes the commanded torque on the kept rows when the engine did not
     record it (``controller.u(t, x_measured, z)``, the torque the controller

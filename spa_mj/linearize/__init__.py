@@ -28,11 +28,24 @@ report. The rooms:
 
 from __future__ import annotations
 
-from .closed_loop import caveats, closed_loop_ideal, hurwitz_check, hurwitz_roots, ideal_controller, ideal_eps
-from .command import bode_figure, main
-from .discrete import EXPECTED_ORDER, ORDER_TIMESTEPS, mujoco_transition, semi_implicit_map, transition_check
-from .observed import closed_loop_observed, observed_controller, observer_check
-from .numerics import (
+from spa_mj.linearize.closed_loop import (
+    caveats,
+    closed_loop_ideal,
+    hurwitz_check,
+    hurwitz_roots,
+    ideal_controller,
+    ideal_eps,
+)
+from spa_mj.linearize.command import bode_figure, main
+from spa_mj.linearize.discrete import (
+    EXPECTED_ORDER,
+    ORDER_TIMESTEPS,
+    mujoco_transition,
+    semi_implicit_map,
+    transition_check,
+)
+from spa_mj.linearize.observed import closed_loop_observed, observed_controller, observer_check
+from spa_mj.linearize.numerics import (
     REL_ERROR_DEFINITION,
     STATE_NAMES,
     classify_poles,
@@ -42,8 +55,17 @@ from .numerics import (
     rel_entry_error,
     transfer_zeros,
 )
-from .report import ROUTES, SCHEMA, LinearizationReport, OperatingPoint, Route, build_report, format_report, report
-from .routes import analytic_system, mujoco_system, python_control_system
+from spa_mj.linearize.report import (
+    ROUTES,
+    SCHEMA,
+    LinearizationReport,
+    OperatingPoint,
+    Route,
+    build_report,
+    format_report,
+    report,
+)
+from spa_mj.linearize.routes import analytic_system, mujoco_system, python_control_system
 
 __all__ = [
     "STATE_NAMES",

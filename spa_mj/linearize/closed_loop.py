@@ -12,9 +12,9 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from .. import plant as _plant
-from ..surface import routh_hurwitz
-from .numerics import STATE_NAMES, mat, match_poles, pairs, refine_multiple_roots
+from spa_mj.model import plant as _plant
+from spa_mj.model.surface import routh_hurwitz
+from spa_mj.linearize.numerics import STATE_NAMES, mat, match_poles, pairs, refine_multiple_roots
 
 __all__ = ["hurwitz_roots", "hurwitz_check", "ideal_eps", "ideal_controller", "closed_loop_ideal", "caveats"]
 
@@ -49,7 +49,7 @@ def hurwitz_roots(c) -> np.ndarray:
 def hurwitz_check(c) -> dict:
     """Hurwitz check of ``λ³ + c3 λ² + c2 λ + c1``: roots, Routh conditions, verdict.
 
-    The verdict is :func:`spa_mj.surface.routh_hurwitz` (the same check that
+    The verdict is :func:`spa_mj.model.surface.routh_hurwitz` (the same check that
     scenario validation uses); ``roots_agree`` says whether the roots found by
     python-control tell the same (all real parts < 0 exactly when Routh holds).
 
@@ -110,7 +110,7 @@ def ideal_eps(scenario, eps: float | None = None) -> tuple[float, str]:
 
 
 def _ideal_config_default_eps() -> float:
-    from ..controllers.ideal import IdealConfig
+    from spa_mj.controllers.ideal import IdealConfig
 
     return IdealConfig().eps
 
@@ -118,14 +118,14 @@ def _ideal_config_default_eps() -> float:
 def ideal_controller(scenario, eps: float):
     """The ideal controller on the scenario's nominal model, its c, this ``eps``, ``xd ≡ 0``.
 
-    Built by :func:`spa_mj.assemble.make_controller` (the controller registry) on
+    Built by :func:`spa_mj.run.assemble.make_controller` (the controller registry) on
     a copy of the scenario whose ``[controller]`` is
     ``spa_mj.controllers.ideal.IdealConfig(c, eps)``, with a zero-amplitude sine
     reference (so ``x = 0`` is the loop's equilibrium).
     """
-    from ..assemble import make_controller
-    from ..controllers.ideal import IdealConfig
-    from ..signals import SineReference
+    from spa_mj.run.assemble import make_controller
+    from spa_mj.controllers.ideal import IdealConfig
+    from spa_mj.model.signals import SineReference
 
     sc = scenario.replace(controller=IdealConfig(c=tuple(scenario.controller.c), eps=float(eps)))
     return make_controller(sc, SineReference(0.0, scenario.reference.frequency))
@@ -136,7 +136,7 @@ def closed_loop_ideal(scenario, eps: float | None = None) -> dict:
 
     The loop is made autonomous by a reference of zero amplitude (``xd ≡ 0``), so
     ``x = 0`` is its equilibrium; the controller is :func:`ideal_controller`
-    (nominal model of the scenario) and the plant is :func:`spa_mj.plant.dynamics`
+    (nominal model of the scenario) and the plant is :func:`spa_mj.model.plant.dynamics`
     with the scenario's plant and backlash. The ``nlsys`` has one input, a torque
     ``w`` (N m) added on the drive, and output ``θ2``. With plant = nominal the
     output obeys ``s' = −s/ε`` and ``e0''' + c3 e0'' + c2 e0' + c1 e0 = s``, so the
@@ -160,7 +160,7 @@ def closed_loop_ideal(scenario, eps: float | None = None) -> dict:
         (1/s, after best matching), ``charpoly``, ``expected_charpoly``,
         ``max_rel_charpoly_error``, ``nominal_equals_plant``.
     """
-    from ..controllers.base import EMPTY
+    from spa_mj.controllers.base import EMPTY
 
     e, source = ideal_eps(scenario, eps)
     ctrl = ideal_controller(scenario, e)

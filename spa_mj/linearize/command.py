@@ -21,8 +21,8 @@ from pathlib import Path
 import control
 import numpy as np
 
-from ..results import atomic_folder
-from .report import build_report
+from spa_mj.run.results import atomic_folder
+from spa_mj.linearize.report import build_report
 
 __all__ = ["BODE_NAME", "JSON_NAME", "bode_figure", "main"]
 
@@ -45,7 +45,7 @@ def bode_figure(systems: dict, path: Path, title: str = "") -> Path:
     band) has ``-inf`` dB and is not drawn. Write it into an open results
     folder: the file itself is not written atomically.
     """
-    from ..plots import pyplot
+    from spa_mj.run.plots import pyplot
 
     plt = pyplot()
     omega = np.logspace(-2, 3.5, 800)
@@ -86,7 +86,7 @@ def main(scenario, as_json: bool = False, out: Path | None = None) -> int:
     out : pathlib.Path, optional
         Results folder for ``bode.png`` and ``linearize.json``. It is claimed
         (and checked to be replaceable) before anything is computed; a bad
-        ``out`` raises :class:`spa_mj.results.OutFolderError`.
+        ``out`` raises :class:`spa_mj.run.results.OutFolderError`.
 
     Returns
     -------

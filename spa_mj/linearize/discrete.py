@@ -21,8 +21,8 @@ import math
 import control
 import numpy as np
 
-from .numerics import mat
-from .routes import analytic_system, load_state, passive_model
+from spa_mj.linearize.numerics import mat
+from spa_mj.linearize.routes import analytic_system, load_state, passive_model
 
 __all__ = ["ORDER_TIMESTEPS", "EXPECTED_ORDER", "semi_implicit_map", "mujoco_transition", "transition_check"]
 

@@ -18,15 +18,15 @@ import dataclasses
 import control
 import numpy as np
 
-from .. import plant as _plant
-from .closed_loop import hurwitz_roots, ideal_eps
-from .numerics import STATE_NAMES, match_poles, pairs, refine_multiple_roots
+from spa_mj.model import plant as _plant
+from spa_mj.linearize.closed_loop import hurwitz_roots, ideal_eps
+from spa_mj.linearize.numerics import STATE_NAMES, match_poles, pairs, refine_multiple_roots
 
 __all__ = ["observer_check", "closed_loop_observed", "observed_controller"]
 
 
 def _design(scenario):
-    from ..observer import C_MEASURED, design
+    from spa_mj.controllers.observer import C_MEASURED, design
 
     d = design(scenario.nominal, scenario.controller)
     return d, C_MEASURED
@@ -52,7 +52,7 @@ def observer_check(scenario) -> dict:
         (:func:`closed_loop_observed`). When the observer cannot be built:
         ``available: false`` and ``reason``.
     """
-    from ..observer import MAX_LAMBDA_T, euler_factor
+    from spa_mj.controllers.observer import MAX_LAMBDA_T, euler_factor
 
     try:
         d, C = _design(scenario)
@@ -96,17 +96,17 @@ def observed_controller(scenario, inner_kind: str | None = None, eps: float | No
     the LQR defaults) or "ideal" (``c`` and :func:`~.closed_loop.ideal_eps`);
     default: "lqr" for an lqr scenario, "ideal" otherwise. The reference has
     zero amplitude (``xd ≡ 0``), so that ``x = x̂ = 0`` is the equilibrium.
-    Built through :func:`spa_mj.assemble.make_controller` (the controller
+    Built through :func:`spa_mj.run.assemble.make_controller` (the controller
     registry's factory with ``estimator = "observer"``).
 
     Returns
     -------
     (controller, inner_kind, eps) : (Observed, str, float or None)
     """
-    from ..assemble import make_controller
-    from ..controllers.ideal import IdealConfig
-    from ..controllers.lqr import LQRConfig
-    from ..signals import SineReference
+    from spa_mj.run.assemble import make_controller
+    from spa_mj.controllers.ideal import IdealConfig
+    from spa_mj.controllers.lqr import LQRConfig
+    from spa_mj.model.signals import SineReference
 
     cfg = scenario.controller
     kind = inner_kind or ("lqr" if cfg.kind == "lqr" else "ideal")
@@ -131,7 +131,7 @@ def closed_loop_observed(scenario, inner_kind: str | None = None, eps: float | N
 
     The ``nlsys`` has the state ``[x (4), x̂ (4)]`` (paper order, then the
     estimate), one input ``w`` (a torque on the drive the observer does not
-    know) and output θ2; the plant is :func:`spa_mj.plant.dynamics` with the
+    know) and output θ2; the plant is :func:`spa_mj.model.plant.dynamics` with the
     scenario's plant and backlash. Expected poles (plant = nominal, the
     separation principle): the state feedback's (LQR: ``eig(A - B K)``;
     ideal: the Hurwitz roots and ``-1/ε``) together with ``eig(A - L C)``.

@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from .. import plant as _plant
-from .closed_loop import caveats, closed_loop_ideal, hurwitz_check, ideal_eps
-from .discrete import transition_check
-from .observed import observer_check
-from .numerics import (
+from spa_mj.model import plant as _plant
+from spa_mj.linearize.closed_loop import caveats, closed_loop_ideal, hurwitz_check, ideal_eps
+from spa_mj.linearize.discrete import transition_check
+from spa_mj.linearize.observed import observer_check
+from spa_mj.linearize.numerics import (
     REL_ERROR_DEFINITION,
     STATE_NAMES,
     classify_poles,
@@ -30,7 +30,7 @@ from .numerics import (
     rel_entry_error,
     transfer_zeros,
 )
-from .routes import analytic_system, mujoco_system, python_control_system
+from spa_mj.linearize.routes import analytic_system, mujoco_system, python_control_system
 
 __all__ = ["SCHEMA", "ROUTES", "OperatingPoint", "Route", "LinearizationReport", "build_report", "report", "format_report"]
 
@@ -41,8 +41,8 @@ SCHEMA = "spa_mj.linearize/1"
 ROUTES = ("analytic", "python_control", "mujoco")
 
 _METHODS = {
-    "analytic": "closed form of docs/equations.md section 1 (spa_mj.plant.state_matrices)",
-    "python_control": "control.linearize of control.nlsys(spa_mj.plant.dynamics)",
+    "analytic": "closed form of docs/equations.md section 1 (spa_mj.model.plant.state_matrices)",
+    "python_control": "control.linearize of control.nlsys(spa_mj.model.plant.dynamics)",
     "mujoco": "central differences of qacc through mj_forward on models/cmd.xml, mapped to paper order",
 }
 
@@ -134,7 +134,7 @@ class LinearizationReport:
     ----------
     scenario : str
         The scenario's source (file name or ``"defaults"``).
-    plant : spa_mj.plant.Plant
+    plant : spa_mj.model.plant.Plant
         The plant that was linearized.
     operating_point : OperatingPoint
     routes : dict of str to Route

@@ -5,10 +5,10 @@ Each route returns a python-control ``StateSpace`` in the paper's state order
 and output ``y = θ2`` (rad):
 
 ``analytic``
-    the closed form :func:`spa_mj.plant.state_matrices` (docs/equations.md §1);
+    the closed form :func:`spa_mj.model.plant.state_matrices` (docs/equations.md §1);
 ``python_control``
     ``control.linearize`` of a ``control.nlsys`` whose update function is the
-    nonlinear model :func:`spa_mj.plant.dynamics`, with the plant's backlash
+    nonlinear model :func:`spa_mj.model.plant.dynamics`, with the plant's backlash
     (Coulomb friction has no analytic model);
 ``mujoco``
     models/cmd.xml compiled with the plant and no controller state, ``A`` and
@@ -24,8 +24,8 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from .. import plant as _plant
-from .numerics import STATE_NAMES, mat
+from spa_mj.model import plant as _plant
+from spa_mj.linearize.numerics import STATE_NAMES, mat
 
 __all__ = [
     "analytic_system",
@@ -61,7 +61,7 @@ def analytic_system(p: _plant.CMDParams) -> control.StateSpace:
 
 
 def python_control_system(p: _plant.CMDParams, backlash: float = 0.0, x0=None, u0: float = 0.0) -> control.StateSpace:
-    """``control.linearize`` of a ``control.nlsys`` built on :func:`spa_mj.plant.dynamics`.
+    """``control.linearize`` of a ``control.nlsys`` built on :func:`spa_mj.model.plant.dynamics`.
 
     Parameters
     ----------
@@ -100,8 +100,8 @@ def _engine():
     """
     from types import SimpleNamespace
 
-    from ..engines.mujoco import model as mjm
-    from ..engines.mujoco.callbacks import installed_hooks
+    from spa_mj.engines.mujoco import model as mjm
+    from spa_mj.engines.mujoco.callbacks import installed_hooks
 
     def compile_passive(sc):
         return mjm.compile_model(sc.plant.model, sc.sim, n_act=0, disturbance_on=getattr(sc.disturbance, "on", "drive"))

@@ -29,11 +29,11 @@ Importing this package imports numba (about a second); the engine should
 import it only when a run uses native callbacks.
 """
 
-from .callbacks import SIGNATURE, NativeRun, compile_stats, install, paper_addresses, prepare
-from .kernels import SUM_COMPENSATED, arithmetic_check
-from .layout import CTRL_START, MAGIC
-from .memory import NativeError, Offsets, offsets, predicted_offsets, scan_offsets, verify_offsets
-from .specs import (
+from spa_mj.native.callbacks import SIGNATURE, NativeRun, compile_stats, install, paper_addresses, prepare
+from spa_mj.native.kernels import SUM_COMPENSATED, arithmetic_check
+from spa_mj.native.layout import CTRL_START, MAGIC
+from spa_mj.native.memory import NativeError, Offsets, offsets, predicted_offsets, scan_offsets, verify_offsets
+from spa_mj.native.specs import (
     NativeDisturbance,
     NativeSpec,
     native_disturbance_for,

@@ -37,11 +37,11 @@ import mujoco
 import numpy as np
 from numba import carray, cfunc, njit, types
 
-from . import layout as L
-from . import memory as M
-from .kernels import JIT
-from .memory import NativeError, f64_ptr, load_f64, load_i64
-from .specs import native_disturbance_for, native_for, pack, why_not
+from spa_mj.native import layout as L
+from spa_mj.native import memory as M
+from spa_mj.native.kernels import JIT
+from spa_mj.native.memory import NativeError, f64_ptr, load_f64, load_i64
+from spa_mj.native.specs import native_disturbance_for, native_for, pack, why_not
 
 __all__ = ["SIGNATURE", "NativeRun", "prepare", "install", "paper_addresses", "compiled_callbacks", "compile_stats"]
 
@@ -114,7 +114,7 @@ def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
         x3 = load_f64(qpos + 8 * int(P[H_QD]))
         x4 = load_f64(qvel + 8 * int(P[H_VD]))
         cl = P[H_ENC_CL]
-        if cl != 0.0:  # the encoders: floor(θ c) q, as spa_mj.sensors.Sensor.quantise
+        if cl != 0.0:  # the encoders: floor(θ c) q, as spa_mj.model.sensors.Sensor.quantise
             x1 = math.floor(x1 * cl) * P[H_ENC_QL]
         cd = P[H_ENC_CD]
         if cd != 0.0:
@@ -355,7 +355,7 @@ def install(m, d, controller, disturbance, *, sampled: bool = False, params=None
         Sampled (zero-order hold) mode: the motor applies :meth:`NativeRun.hold`'s value.
     params : ndarray, optional
         A :func:`pack` result for the same objects (packed here when omitted).
-    sensor : spa_mj.sensors.Sensor, optional
+    sensor : spa_mj.model.sensors.Sensor, optional
         Continuous mode: its encoders quantise the angles the kernel sees
         (one with noise, delay or differenced velocities raises NativeError;
         sampled mode measures in the engine's loop, not here).

@@ -38,7 +38,7 @@ Layout (indices into the array; integers are stored as exact doubles)::
         30, 31             reserved (0)
 
 The encoder entries quantise the angles the controller kernel sees in
-continuous mode, ``floor(θ c) q`` (:class:`spa_mj.sensors.Sensor`, the same
+continuous mode, ``floor(θ c) q`` (:class:`spa_mj.model.sensors.Sensor`, the same
 operations); the torque limit is not here: MuJoCo clips the motor's force
 (its ``forcerange``), so the callbacks return the commanded torque.
     [CTRL_START, ...)      controller block (layout: the controller's pack function)

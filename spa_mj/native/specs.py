@@ -24,8 +24,8 @@ from typing import Callable
 
 import numpy as np
 
-from . import kernels as K
-from . import layout as L
+from spa_mj.native import kernels as K
+from spa_mj.native import layout as L
 
 __all__ = [
     "NativeSpec",
@@ -180,8 +180,8 @@ def _exact(obj, cls, what):
 
 
 def _surface(surface) -> list[float]:
-    from ..signals import SineReference
-    from ..surface import ErrorSurface
+    from spa_mj.model.signals import SineReference
+    from spa_mj.model.surface import ErrorSurface
 
     _exact(surface, ErrorSurface, "the error surface")
     ref = surface.reference
@@ -192,7 +192,7 @@ def _surface(surface) -> list[float]:
 
 
 def _layer(layer):
-    from ..rbf import N_INPUTS, RBFLayer
+    from spa_mj.model.rbf import N_INPUTS, RBFLayer
 
     _exact(layer, RBFLayer, "the RBF layer")
     inv = list(layer._inv_scale)
@@ -224,7 +224,7 @@ def _pack_ideal(c) -> list[float]:
 
 
 def _pack_lqr(c) -> list[float]:
-    from ..signals import SineReference
+    from spa_mj.model.signals import SineReference
 
     _exact(c.reference, SineReference, "the reference")
     p = c.nominal
@@ -236,7 +236,7 @@ def _pack_lqr(c) -> list[float]:
 
 
 def _pack_pid(c) -> list[float]:
-    from ..signals import SineReference
+    from spa_mj.model.signals import SineReference
 
     ref = c.surface.reference
     _exact(ref, SineReference, "the reference")
@@ -249,12 +249,12 @@ def _pack_noise(dist) -> list[float]:
 
 
 def _register_shipped() -> None:
-    from ..controllers.full_rbf import FullRBFController
-    from ..controllers.ideal import IdealController
-    from ..controllers.lqr import LQRController
-    from ..controllers.pid import PIDController
-    from ..controllers.spa import SPAController
-    from ..signals import NoDisturbance, NoiseDisturbance, SineDisturbance, StepDisturbance
+    from spa_mj.controllers.full_rbf import FullRBFController
+    from spa_mj.controllers.ideal import IdealController
+    from spa_mj.controllers.lqr import LQRController
+    from spa_mj.controllers.pid import PIDController
+    from spa_mj.controllers.spa import SPAController
+    from spa_mj.model.signals import NoDisturbance, NoiseDisturbance, SineDisturbance, StepDisturbance
 
     register_controller(SPAController, NativeSpec("spa", K.spa_kernel, _pack_spa))
     register_controller(FullRBFController, NativeSpec("full_rbf", K.full_rbf_kernel, _pack_full_rbf))

@@ -9,13 +9,13 @@ generated from the field declarations by ``python -m spa_mj.scenario.docs``.
 
 from __future__ import annotations
 
-from ..controllers import CONTROLLERS, ControllerConfig, RBFConfig
-from ..errors import ScenarioError
-from ..signals import DISTURBANCES, DisturbanceConfig
-from .limits import LIMIT_DOCS, LIMITS
-from .load import apply_overrides, check_scenario, load_scenario, parse_override, scenario_from_dict
-from .sections import PARAM_NAMES, SECTIONS, PlantConfig, ReferenceConfig, Scenario, SimConfig
-from .write import to_toml
+from spa_mj.controllers import CONTROLLERS, ControllerConfig, RBFConfig
+from spa_mj.infra.errors import ScenarioError
+from spa_mj.model.signals import DISTURBANCES, DisturbanceConfig
+from spa_mj.scenario.limits import LIMIT_DOCS, LIMITS
+from spa_mj.scenario.load import apply_overrides, check_scenario, load_scenario, parse_override, scenario_from_dict
+from spa_mj.scenario.sections import PARAM_NAMES, SECTIONS, PlantConfig, ReferenceConfig, Scenario, SimConfig
+from spa_mj.scenario.write import to_toml
 
 __all__ = [
     "ScenarioError",

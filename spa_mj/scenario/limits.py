@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from types import MappingProxyType
 
-from ..rbf import MAX_NODES
-from ..tomlfile import MAX_BYTES, MAX_DEPTH
+from spa_mj.model.rbf import MAX_NODES
+from spa_mj.infra.tomlfile import MAX_BYTES, MAX_DEPTH
 
 __all__ = ["LIMITS", "LIMIT_DOCS"]
 

@@ -1,6 +1,6 @@
 """Reading a scenario: file or dict, ``--set`` overrides, strict validation.
 
-Every problem raises :class:`~spa_mj.errors.ScenarioError` with one line
+Every problem raises :class:`~spa_mj.infra.errors.ScenarioError` with one line
 naming where the value came from (the file, or ``--set KEY``) and the dotted
 key. Validation is complete before anything runs: per-key checks (on the
 fields), rules between keys, the work limits and building the controller.
@@ -15,14 +15,14 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .. import plant as _plant
-from ..errors import ScenarioError
-from ..registry import UnknownKind
-from ..schema import is_subsection, keys_of
-from ..surface import routh_hurwitz
-from ..tomlfile import MAX_DEPTH, depth, read_toml
-from .limits import LIMITS
-from .sections import PARAM_NAMES, SECTIONS, Scenario
+from spa_mj.model import plant as _plant
+from spa_mj.infra.errors import ScenarioError
+from spa_mj.infra.registry import UnknownKind
+from spa_mj.infra.schema import is_subsection, keys_of
+from spa_mj.model.surface import routh_hurwitz
+from spa_mj.infra.tomlfile import MAX_DEPTH, depth, read_toml
+from spa_mj.scenario.limits import LIMITS
+from spa_mj.scenario.sections import PARAM_NAMES, SECTIONS, Scenario
 
 __all__ = [
     "load_scenario",
@@ -346,7 +346,7 @@ def check_scenario(sc: Scenario, where: str = "<scenario>", origins: dict[str, s
 
 def _trial_controller(sc: Scenario, at) -> None:
     """Build the controller once, so that a factory failure is a bad input, not a crash."""
-    from ..controllers import CONTROLLERS
+    from spa_mj.controllers import CONTROLLERS
 
     kind = sc.controller.kind
     try:
@@ -371,7 +371,7 @@ def load_scenario(path: str | Path | None, overrides: Iterable[Override] | None 
     Parameters
     ----------
     path : str, Path or None
-        The TOML file (read with :func:`spa_mj.tomlfile.read_toml`: size cap,
+        The TOML file (read with :func:`spa_mj.infra.tomlfile.read_toml`: size cap,
         regular files only, UTF-8 with an optional BOM).
     overrides : iterable of str or (str, object), optional
         As in :func:`scenario_from_dict`.

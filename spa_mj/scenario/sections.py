@@ -1,10 +1,10 @@
 """The scenario's sections as dataclasses; every key is declared on its field.
 
 ``[plant]``, ``[reference]`` and ``[sim]`` are defined here, ``[sensor]`` in
-:mod:`spa_mj.sensors`; ``[controller]``
+:mod:`spa_mj.model.sensors`; ``[controller]``
 and ``[disturbance]`` hold the config of their ``kind``, defined next to the
 controller or signal (:data:`spa_mj.controllers.CONTROLLERS`,
-:data:`spa_mj.signals.DISTURBANCES`). ``[nominal]`` takes the six CMD keys of
+:data:`spa_mj.model.signals.DISTURBANCES`). ``[nominal]`` takes the six CMD keys of
 ``[plant]``, each defaulting to ``[plant]``'s value.
 """
 
@@ -14,12 +14,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..controllers import CONTROLLERS, ControllerConfig
-from ..plant import PAPER, CMDParams, Plant
-from ..schema import Boolean, Choice, ListOf, Real, Section, key, to_plain
-from ..sensors import SensorConfig
-from ..signals import AMPLITUDE_BOUND, DISTURBANCES, FREQUENCY_BOUND, DisturbanceConfig, SineReference
-from .limits import LIMITS
+from spa_mj.controllers import CONTROLLERS, ControllerConfig
+from spa_mj.model.plant import PAPER, CMDParams, Plant
+from spa_mj.infra.schema import Boolean, Choice, ListOf, Real, Section, key, to_plain
+from spa_mj.model.sensors import SensorConfig
+from spa_mj.model.signals import AMPLITUDE_BOUND, DISTURBANCES, FREQUENCY_BOUND, DisturbanceConfig, SineReference
+from spa_mj.scenario.limits import LIMITS
 
 __all__ = [
     "PARAM_NAMES",
@@ -62,7 +62,7 @@ class PlantConfig(Section):
 
     @property
     def params(self) -> CMDParams:
-        """The linear part as :class:`~spa_mj.plant.CMDParams`."""
+        """The linear part as :class:`~spa_mj.model.plant.CMDParams`."""
         return CMDParams(**{n: getattr(self, n) for n in PARAM_NAMES})
 
     @property

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from .sections import Scenario
+from spa_mj.scenario.sections import Scenario
 
 __all__ = ["to_toml", "toml_value"]
 

@@ -22,8 +22,8 @@ docs/engines.md describes the engine.
 
 from __future__ import annotations
 
-from .batch import iter_batch, run_batch
-from .callbacks import (
+from spa_mj.engines.mujoco.batch import iter_batch, run_batch
+from spa_mj.engines.mujoco.callbacks import (
     HOOKS,
     CallbacksBusyError,
     callbacks,
@@ -32,8 +32,8 @@ from .callbacks import (
     installed_hooks,
     running,
 )
-from .engine import Point, build_point, run_point, simulate
-from .model import (
+from spa_mj.engines.mujoco.engine import Point, build_point, run_point, simulate
+from spa_mj.engines.mujoco.model import (
     INTEGRATORS,
     STICTION_SOLIMP,
     STICTION_TIMECONST_STEPS,
@@ -45,8 +45,8 @@ from .model import (
     state_from_data,
     stiction_solref,
 )
-from .natcallbacks import NativeCallbacks, choose
-from .pycallbacks import PythonCallbacks
+from spa_mj.engines.mujoco.natcallbacks import NativeCallbacks, choose
+from spa_mj.engines.mujoco.pycallbacks import PythonCallbacks
 
 __all__ = [
     "simulate",

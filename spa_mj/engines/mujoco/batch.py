@@ -89,11 +89,11 @@ from contextlib import contextmanager
 import mujoco
 import numpy as np
 
-from .. import EngineError, require_supported
-from ..outcome import FP_RAISE
-from .callbacks import callbacks, hold_callbacks
-from .engine import build_point, end_point, run_point, simulate, start_point
-from .natcallbacks import NativeCallbacks, choose, native_module
+from spa_mj.engines.support import EngineError, require_supported
+from spa_mj.engines.outcome import FP_RAISE
+from spa_mj.engines.mujoco.callbacks import callbacks, hold_callbacks
+from spa_mj.engines.mujoco.engine import build_point, end_point, run_point, simulate, start_point
+from spa_mj.engines.mujoco.natcallbacks import NativeCallbacks, choose, native_module
 
 __all__ = ["run_batch", "iter_batch", "group_key", "DRIVERS", "WAVE_PER_WORKER"]
 
@@ -207,7 +207,7 @@ def iter_batch(assemblies, workers: int = 2, driver: str = "threads"):
                 if a.sim.engine == "mujoco":
                     rec = simulate(a, hold=hold)
                 else:
-                    from .. import simulate as any_engine
+                    from spa_mj.engines.analytic import simulate as any_engine
 
                     rec = any_engine(a)
             except Exception as exc:

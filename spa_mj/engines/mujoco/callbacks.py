@@ -25,7 +25,7 @@ from contextlib import ExitStack, contextmanager
 
 import mujoco
 
-from .. import EngineError
+from spa_mj.engines.support import EngineError
 
 __all__ = ["HOOKS", "CallbacksBusyError", "CallbacksHold", "installed_hooks", "callbacks", "hold_callbacks", "running",
            "captured_log", "log_text"]

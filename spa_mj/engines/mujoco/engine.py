@@ -16,20 +16,20 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from ...record import Record, record_grid
-from .. import require_supported
-from ..outcome import FP_RAISE, Tape, finish
-from .callbacks import callbacks, log_text
-from .loops import RunState, continuous_plan, sampled_plan, step_serially, warning_counts
-from .model import build_spec, compile_spec, set_state
-from .natcallbacks import NativeCallbacks, choose, native_module
-from .pycallbacks import PythonCallbacks
+from spa_mj.engines.record import Record, record_grid
+from spa_mj.engines.support import require_supported
+from spa_mj.engines.outcome import FP_RAISE, Tape, finish
+from spa_mj.engines.mujoco.callbacks import callbacks, log_text
+from spa_mj.engines.mujoco.loops import RunState, continuous_plan, sampled_plan, step_serially, warning_counts
+from spa_mj.engines.mujoco.model import build_spec, compile_spec, set_state
+from spa_mj.engines.mujoco.natcallbacks import NativeCallbacks, choose, native_module
+from spa_mj.engines.mujoco.pycallbacks import PythonCallbacks
 
 __all__ = ["simulate", "Point", "build_point", "run_point", "start_point", "end_point"]
 
 
 def simulate(assembly, callback_set=None, *, hold=None) -> Record:
-    """Run ``assembly`` on models/cmd.xml; return a :class:`~spa_mj.record.Record`.
+    """Run ``assembly`` on models/cmd.xml; return a :class:`~spa_mj.engines.record.Record`.
 
     Parameters
     ----------

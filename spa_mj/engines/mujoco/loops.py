@@ -31,9 +31,9 @@ import math
 import mujoco
 import numpy as np
 
-from .. import EngineError
-from ..outcome import Tape, exception_problem
-from .model import paper_indices
+from spa_mj.engines.support import EngineError
+from spa_mj.engines.outcome import Tape, exception_problem
+from spa_mj.engines.mujoco.model import paper_indices
 
 __all__ = ["RunState", "RunCancelled", "continuous_plan", "sampled_plan", "step_serially", "warning_counts"]
 
@@ -194,7 +194,7 @@ def sampled_plan(run: RunState, z0, n_ctrl: int):
     callback set's :meth:`hold`; the motor's bias callback returns it at
     every stage) and ``z_{k+1} = z_k + T z'_k`` (forward Euler at the control
     rate). The controller sees the sensor's reading at ``t_k``
-    (:class:`~spa_mj.sensors.SampledReader`: encoders, noise drawn once per
+    (:class:`~spa_mj.model.sensors.SampledReader`: encoders, noise drawn once per
     control period, delay, differenced velocities); ``u_k`` is the commanded
     torque (MuJoCo clips it to the motor's ``forcerange``). The tape holds
     ``z_k``, ``u_k`` and the reading at grid times in ``[t_k, t_{k+1})``. The evaluation at a sample instant is the callback

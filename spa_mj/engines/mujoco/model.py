@@ -4,7 +4,7 @@
 through :mod:`importlib.resources`, so that it works from a checkout and
 from an installed wheel alike) and applies, by ``mujoco.MjSpec`` edits:
 
-* the plant (:class:`~spa_mj.plant.Plant`): inertias, viscous damping, the
+* the plant (:class:`~spa_mj.model.plant.Plant`): inertias, viscous damping, the
   gear ratio ``gr`` as the tendon coefficient ``1/gr`` on the drive, the
   spring ``k`` as the tendon stiffness, backlash as the tendon dead band
   ``springlength = [-b/2, b/2]``, Coulomb friction as joint
@@ -47,7 +47,7 @@ from importlib import resources
 import mujoco
 import numpy as np
 
-from .. import EngineError
+from spa_mj.engines.support import EngineError
 
 __all__ = [
     "MODEL_RESOURCE",

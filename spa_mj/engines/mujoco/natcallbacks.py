@@ -22,14 +22,14 @@ it falls back to Python when it must.
 
 from __future__ import annotations
 
-from .pycallbacks import PythonCallbacks
+from spa_mj.engines.mujoco.pycallbacks import PythonCallbacks
 
 __all__ = ["NativeCallbacks", "choose", "native_module", "sensor_why_not"]
 
 
 def native_module():
     """:mod:`spa_mj.native`, imported on first use (it imports numba, about a second)."""
-    from ... import native
+    from spa_mj import native
 
     return native
 

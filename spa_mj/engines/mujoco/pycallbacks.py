@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import paper_indices
+from spa_mj.engines.mujoco.model import paper_indices
 
 __all__ = ["PythonCallbacks"]
 

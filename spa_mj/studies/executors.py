@@ -59,8 +59,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path, PurePosixPath
 
-from .errors import ScenarioError
-from .folders import atomic_folder
+from spa_mj.infra.errors import ScenarioError
+from spa_mj.infra.folders import atomic_folder
 
 __all__ = ["EXECUTORS", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "ExecutorError", "execute", "open_dask",
            "check_scheduler", "one_blas_thread"]
@@ -130,9 +130,9 @@ def one_blas_thread():
 
 def _run_into(scenario, folder: Path, plots: bool) -> dict:
     """Run ``scenario`` (with its step check) and write its results INTO ``folder``."""
-    from .assemble import assemble
-    from .results import write_results
-    from .stepcheck import run
+    from spa_mj.run.assemble import assemble
+    from spa_mj.run.results import write_results
+    from spa_mj.run.stepcheck import run
 
     with one_blas_thread():
         rec, extra = run(assemble(scenario))
@@ -219,9 +219,9 @@ def _threaded(jobs: list, workers: int, driver: str = "threads"):
     """MuJoCo jobs on ``workers`` threads of this process; each point written as its run ends."""
     if not jobs:
         return
-    from .assemble import assemble
-    from .engines.mujoco.batch import iter_batch
-    from .results import write_results
+    from spa_mj.run.assemble import assemble
+    from spa_mj.engines.mujoco.batch import iter_batch
+    from spa_mj.run.results import write_results
 
     with one_blas_thread():
         yield from _threaded_rows(jobs, iter_batch([assemble(job[2]) for job in jobs], workers, driver), write_results)
@@ -273,7 +273,7 @@ def open_dask(workers: int, scheduler: str | None):
 def _dask(jobs: list, workers: int, scheduler, client):
     from distributed import as_completed as dask_completed
 
-    from . import __version__
+    from spa_mj import __version__
 
     cluster = None
     if client is None:
@@ -321,7 +321,7 @@ def _dask_error(exc: BaseException) -> str:
 def _dask_point(scenario, plots: bool, version: str) -> dict:
     """A dask task: run one point, return ``{"doc": metrics, "files": {relpath: bytes}}``
     or ``{"error": text}``. Runs on a worker; writes only a private temporary folder."""
-    from . import __version__
+    from spa_mj import __version__
 
     if version != __version__:
         return {"error": f"the dask worker runs spa-mj {__version__}, the client {version}: install the same "

@@ -1,47 +1,9 @@
-"""``spa-mj margin``: the largest value of a key for which a metric stays within a limit.
+"""``spa-mj margin``, the command: options, validation before any run, the runs, the output.
 
-::
-
-    spa-mj margin SCENARIO --key plant.backlash --metric rms_error_ss --limit 0.05 --range 0,0.02
-
-The search (docs/margins.md):
-
-1. **Validate everything first**: the options, the key (a real-valued key of
-   the scenario), and every value of the coarse grid through the normal
-   scenario validation, the engine's checks and a trial assembly. A bad input
-   is one line and exit status 2 before any run.
-2. **Coarse grid**: ``--coarse N`` (default 7) evenly spaced values from LO
-   to HI are run. A value *passes* when its run neither diverged (nor lost
-   track) nor failed, and its metric is a finite number ``<= limit``.
-   The search is **monotone** when the coarse pattern is passes followed by
-   failures (the threshold is bracketed once). When it is not, the output
-   says so (``monotone: false``) and the bisection brackets the *last*
-   passing coarse value and the failing one after it; ``first_failure``
-   then names the smallest failing coarse value, below which every coarse
-   value passed.
-3. **Bisection** of that bracket ``[a, b]`` (``a`` passes, ``b`` fails) to
-   ``b - a <= tol``; the margin is the last passing value ``a``. ``--tol``
-   is absolute, in the key's units; default 1 % of ``HI - LO``.
-
-``margin`` is ``null`` when LO itself fails; ``HI`` with ``all_pass: true``
-when every coarse value passes (the margin is then at least HI).
-``--direction down`` searches the other way: the smallest value, from HI
-down, that still passes (e.g. how much softer the spring may be).
-
-A relative limit ``--limit 10x`` is 10 times the metric of the *reference
-run*: the scenario as given (with ``--set``), its key unchanged, run first.
-
-Keys whose engine demands whole multiples (``sim.control_period`` on MuJoCo
-must be a whole number of ``sim.timestep``) are snapped: every value tried is
-rounded to a multiple of ``--snap`` (default: ``sim.timestep`` for
-``sim.control_period`` and ``sim.record_dt`` on MuJoCo, else none) and the
-tolerance is at least one snap step.
-
-Runs go through :func:`spa_mj.sweep.execute` (the coarse grid on
-``--workers`` with ``--executor``; the bisection one run at a time in this
-process). With ``--out DIR`` the folder holds ``margin.json`` and one
-complete results folder per evaluation under ``runs/``; without it the runs'
-folders are written to a private temporary folder that is removed at the end.
+The search itself is :mod:`spa_mj.studies.margin` (its docstring describes the
+method and the output); this module checks every option and every coarse
+value before anything runs, runs the evaluations through
+:func:`spa_mj.studies.sweep.execute` and writes ``margin.json``.
 
 Exit status: 0 when the search completed, 1 when an evaluation failed (it
 raised) or the reference run of a relative limit did not give a number, 2
@@ -57,157 +19,20 @@ import tempfile
 import time
 from pathlib import Path
 
-from .errors import ScenarioError
+from spa_mj.infra.errors import ScenarioError
+from spa_mj.studies.margin import (
+    COARSE_RANGE,
+    DEFAULT_COARSE,
+    METRICS,
+    TOL_FRACTION,
+    _SNAPPED,
+    MarginProblem,
+    _coarse_values,
+    bisection_steps,
+    search,
+)
 
-__all__ = ["METRICS", "DEFAULT_COARSE", "TOL_FRACTION", "add_arguments", "run", "search", "passes",
-           "parse_range", "parse_limit", "MarginProblem"]
-
-METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "peak_abs_u", "control_energy",
-           "saturated_fraction")
-"""Scalar metrics of metrics.json a margin can bound (docs/equations.md §8; all >= 0)."""
-
-DEFAULT_COARSE = 7
-"""Values on the coarse grid (LO and HI included)."""
-
-COARSE_RANGE = (3, 33)
-TOL_FRACTION = 0.01
-"""Default ``--tol``: this fraction of ``HI - LO``."""
-
-_SNAPPED = ("sim.control_period", "sim.record_dt")
-
-
-class MarginProblem(ScenarioError):
-    """A bad margin input (one line, exit 2)."""
-
-
-# ------------------------------------------------------------- the search
-
-
-def passes(ev: dict, limit: float) -> bool:
-    """An evaluation passes: status ``ok`` and a finite metric ``<= limit``."""
-    m = ev.get("metric")
-    return ev.get("status") == "ok" and m is not None and math.isfinite(m) and m <= limit
-
-
-def _snap(v: float, q: float | None, lo: float, hi: float) -> float:
-    if not q:
-        return v
-    s = round(v / q) * q
-    return min(max(s, lo), hi)
-
-
-def search(evaluate, lo: float, hi: float, limit: float, tol: float, coarse: int = DEFAULT_COARSE,
-           snap: float | None = None, evaluate_many=None, direction: str = "up") -> dict:
-    """The coarse grid, the monotonicity check and the bisection (no I/O of its own).
-
-    ``direction="up"`` (default) looks for the largest passing value,
-    starting from LO; ``"down"`` for the smallest, starting from HI (the
-    same search on the mirrored key ``lo + hi - value``: "LO" and "HI" below
-    then read "HI" and "LO", and ``first_failure`` is the largest failing
-    coarse value).
-
-    Parameters
-    ----------
-    evaluate : callable
-        ``evaluate(value, stage) -> dict`` with at least ``status`` ("ok",
-        "diverged", "failed" or "invalid") and ``metric`` (float or None).
-    lo, hi : float
-        The range, ``lo < hi`` (key units).
-    limit : float
-        The largest acceptable metric.
-    tol : float
-        Stop when the bracket is at most this wide (key units), ``> 0``.
-    coarse : int
-        Coarse-grid size, >= 3.
-    snap : float, optional
-        Round every value to a multiple of ``snap``.
-    evaluate_many : callable, optional
-        ``evaluate_many(values) -> list of dicts`` for the coarse grid (e.g.
-        in parallel); default: :func:`evaluate` on each value in turn.
-
-    Returns
-    -------
-    dict
-        ``coarse`` (the values), ``monotone``, ``metric_monotone`` (the metric
-        non-decreasing over the passing-or-ok coarse values), ``margin``,
-        ``bracket`` (``[a, b]`` or None), ``all_pass``, ``first_failure``,
-        ``evaluations`` (every evaluation in order, each with ``value``,
-        ``stage``, ``pass``).
-    """
-    if direction == "down":
-        def mirror(v):
-            return lo + hi - v
-
-        res = search(lambda v, stage: evaluate(mirror(v), stage), lo, hi, limit, tol, coarse, snap,
-                     evaluate_many and (lambda vs: evaluate_many([mirror(v) for v in vs])))
-        for name in ("margin", "first_failure"):
-            if res[name] is not None:
-                res[name] = mirror(res[name])
-        res["coarse"] = [mirror(v) for v in res["coarse"]]
-        res["bracket"] = None if res["bracket"] is None else [mirror(v) for v in res["bracket"]]
-        for e in res["evaluations"]:
-            e["value"] = mirror(e["value"])
-        return res
-    if direction != "up":
-        raise ValueError(f"direction must be 'up' or 'down', got {direction!r}")
-    values = _coarse_values(lo, hi, coarse, snap)
-    evs = evaluate_many(values) if evaluate_many else [evaluate(v, "coarse") for v in values]
-    evals = []
-    for v, ev in zip(values, evs, strict=True):
-        evals.append({"value": v, "stage": "coarse", **ev, "pass": passes(ev, limit)})
-    pattern = [e["pass"] for e in evals]
-    k = sum(1 for _ in _prefix(pattern))
-    monotone = not any(pattern[k:])
-    oks = [e["metric"] for e in evals if e["status"] == "ok" and e["metric"] is not None]
-    metric_monotone = all(b >= a for a, b in zip(oks, oks[1:], strict=False))
-    fails = [e["value"] for e in evals if not e["pass"]]
-    out = {"coarse": values, "monotone": monotone, "metric_monotone": metric_monotone,
-           "first_failure": fails[0] if fails else None, "all_pass": all(pattern), "bracket": None}
-    if not pattern[0]:
-        out["margin"] = None
-    elif pattern[-1]:
-        out["margin"] = hi
-    else:
-        last = max(i for i, p in enumerate(pattern) if p)
-        a, b = values[last], values[last + 1]
-        while b - a > tol:
-            m = _snap(0.5 * (a + b), snap, lo, hi)
-            if m <= a or m >= b:  # the snap grid is exhausted
-                break
-            ev = evaluate(m, "bisect")
-            ok = passes(ev, limit)
-            evals.append({"value": m, "stage": "bisect", **ev, "pass": ok})
-            a, b = (m, b) if ok else (a, m)
-        out["margin"], out["bracket"] = a, [a, b]
-    out["evaluations"] = evals
-    return out
-
-
-def _prefix(pattern):
-    for p in pattern:
-        if not p:
-            return
-        yield p
-
-
-def _coarse_values(lo, hi, n, snap):
-    vals = [lo + (hi - lo) * i / (n - 1) for i in range(n)]
-    vals[-1] = hi
-    vals = [_snap(v, snap, lo, hi) for v in vals]
-    out = []
-    for v in vals:
-        if not out or v > out[-1]:
-            out.append(v)
-    return out
-
-
-def bisection_steps(lo, hi, tol, coarse) -> int:
-    """Bisection steps a bracket of one coarse step needs to reach ``tol``."""
-    step = (hi - lo) / (coarse - 1)
-    return max(0, math.ceil(math.log2(step / tol))) if step > tol else 0
-
-
-# ------------------------------------------------------------- parsing
+__all__ = ["add_arguments", "run", "parse_range", "parse_limit"]
 
 
 def _float(text: str, what: str) -> float:
@@ -296,9 +121,9 @@ def add_arguments(p) -> None:
 
 def _options(args):
     """Every check of the options and the scenario, before anything runs."""
-    from . import stepcheck
-    from .engines import check_supported
-    from .scenario import load_scenario
+    from spa_mj.run import stepcheck
+    from spa_mj.engines import check_supported
+    from spa_mj.scenario import load_scenario
 
     if args.metric not in METRICS:
         raise MarginProblem(f"--metric: unknown metric {args.metric[:40]!r} (one of {', '.join(METRICS)})")
@@ -349,7 +174,7 @@ def _options(args):
             raise ScenarioError(problem)
         return sc
 
-    from .assemble import assemble
+    from spa_mj.run.assemble import assemble
 
     for v in values:
         try:
@@ -364,7 +189,7 @@ def _options(args):
 
 
 class _Runner:
-    """Runs evaluations through :func:`spa_mj.sweep.execute` into ``runs/`` of a folder."""
+    """Runs evaluations through :func:`spa_mj.studies.sweep.execute` into ``runs/`` of a folder."""
 
     def __init__(self, folder: Path, key: str, metric: str, scenario_at, progress):
         self.folder, self.key, self.metric, self.scenario_at = folder, key, metric, scenario_at
@@ -373,7 +198,7 @@ class _Runner:
         self.cache: dict[float, dict] = {}
 
     def _job(self, value: float, sc):
-        from .sweep import point_id
+        from spa_mj.studies.sweep import point_id
 
         self.index += 1
         return (self.index, {self.key: value}, sc, self.folder / "runs" / point_id(sc), False)
@@ -403,7 +228,7 @@ class _Runner:
             return None
 
     def many(self, values, workers: int, executor: str) -> list[dict]:
-        from .sweep import execute
+        from spa_mj.studies.sweep import execute
 
         jobs, by_index = [], {}
         for v in values:
@@ -417,7 +242,7 @@ class _Runner:
         return [out[v] for v in values]
 
     def one(self, value: float, stage: str = "bisect") -> dict:
-        from .sweep import execute
+        from spa_mj.studies.sweep import execute
 
         if value in self.cache:
             return dict(self.cache[value])
@@ -433,9 +258,9 @@ class _Runner:
 
 def run(args) -> int:
     """``spa-mj margin``: validate, search, print; the exit status."""
-    from .progress import Progress
-    from .results import study_folder
-    from .studyplots import METRIC_UNITS, key_unit
+    from spa_mj.infra.progress import Progress
+    from spa_mj.run.results import study_folder
+    from spa_mj.studies.studyplots import METRIC_UNITS, key_unit
 
     o = _options(args)
     executor = args.executor or ("serial" if o["workers"] == 1 else "process")
@@ -477,7 +302,7 @@ def run(args) -> int:
                 reference.pop("folder", None)
         text = json.dumps(doc, indent=2, allow_nan=False)
         if args.out:
-            from .folders import write_text_atomic
+            from spa_mj.infra.folders import write_text_atomic
 
             write_text_atomic(folder / "margin.json", text + "\n")
     if args.json:
@@ -489,7 +314,7 @@ def run(args) -> int:
 
 
 def _report(doc: dict, out) -> None:
-    from .cli import _say
+    from spa_mj.infra.console import say as _say
 
     u = f" {doc['unit']}" if doc["unit"] and doc["unit"] != "1" else ""
     mu = f" {doc['metric_unit']}" if doc["metric_unit"] else ""

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError
+from spa_mj.infra.errors import ScenarioError
 
 __all__ = ["MAX_POINTS", "MAX_SEED", "grid_points", "random_points", "base_and_set", "read_base", "DISTRIBUTIONS"]
 
@@ -72,7 +72,7 @@ def base_and_set(p: Path, raw: dict, what: str) -> tuple[str | None, dict]:
 def read_base(p: Path, base: str | None) -> tuple[dict, str]:
     """The tables of the study file ``p``'s base scenario (``{}``: the built-in defaults) and
     where they come from, for messages."""
-    from .tomlfile import read_toml
+    from spa_mj.infra.tomlfile import read_toml
 
     base_path = p.parent / base if base else None
     base_raw = read_toml(base_path, "scenario file") if base_path else {}

@@ -11,7 +11,7 @@ A sweep file (TOML)::
 
 A key may name a whole section; its value (a table) then replaces the section,
 e.g. ``"controller" = [{kind = "spa", eps = 0.1}, {kind = "lqr"}]``. Instead of
-``[grid]``, a seeded random design (:mod:`spa_mj.design`)::
+``[grid]``, a seeded random design (:mod:`spa_mj.studies.design`)::
 
     [random]
     n = 20                                 # number of points
@@ -32,14 +32,14 @@ skipped on a later invocation (resume), however the sweep file was spelled or
 its grid reordered or extended. Equal points run once. A point that raises is
 recorded as failed and the others go on; a diverged (or lost-track) run is a
 result. ``summary.json`` (``{"points": [rows], "stats": {...}}``, the
-statistics of :func:`spa_mj.stats.study_stats`) and ``summary.csv`` list every
+statistics of :func:`spa_mj.studies.stats.study_stats`) and ``summary.csv`` list every
 point with its metrics and its folder.
 
-The points run through :func:`spa_mj.executors.execute` (``--executor``
+The points run through :func:`spa_mj.studies.executors.execute` (``--executor``
 process, threads, serial or dask; re-exported here as :func:`execute`). The
 study folder is claimed for the whole study (a second sweep into it is
 refused, exit 2) and stale temporaries of a killed run are removed when it is
-claimed (:class:`spa_mj.folders.study_folder`).
+claimed (:class:`spa_mj.infra.folders.study_folder`).
 """
 
 from __future__ import annotations
@@ -50,12 +50,12 @@ import io
 import json
 from pathlib import Path
 
-from .design import MAX_POINTS, MAX_SEED, _show, base_and_set, grid_points, random_points, read_base
-from .errors import ScenarioError
-from .executors import METRIC_COLUMNS, ExecutorError, _execute, execute, open_dask
-from .folders import read_manifest, study_folder, write_text_atomic
-from .progress import Progress
-from .stats import study_stats
+from spa_mj.studies.design import MAX_POINTS, MAX_SEED, _show, base_and_set, grid_points, random_points, read_base
+from spa_mj.infra.errors import ScenarioError
+from spa_mj.studies.executors import METRIC_COLUMNS, ExecutorError, _execute, execute, open_dask
+from spa_mj.infra.folders import read_manifest, study_folder, write_text_atomic
+from spa_mj.infra.progress import Progress
+from spa_mj.studies.stats import study_stats
 
 __all__ = ["MAX_POINTS", "MAX_SEED", "METRIC_COLUMNS", "STAT_METRICS", "load_sweep", "load_design", "run_sweep",
            "point_id", "execute"]
@@ -69,7 +69,7 @@ when the runs' metrics hold it)."""
 def point_id(scenario) -> str:
     """The identity of a resolved scenario: 16 hex digits of the SHA-256 of its TOML
     (written with a fixed source line, so that only the content counts)."""
-    from .scenario import to_toml
+    from spa_mj.scenario import to_toml
 
     text = to_toml(scenario.replace(source="sweep point"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
@@ -98,10 +98,10 @@ def load_design(path: str | Path) -> tuple[list[tuple[dict, object]], dict]:
     """:func:`load_sweep`'s points and the design: ``{"kind": "grid", "keys": [...],
     "values": {key: [...]}}`` or ``{"kind": "random", "keys": [...], "n", "seed",
     "distributions": {key: {"dist": ..., ...}}}``."""
-    from .assemble import assemble
-    from .engines import check_supported
-    from .scenario import scenario_from_dict
-    from .tomlfile import read_toml
+    from spa_mj.run.assemble import assemble
+    from spa_mj.engines import check_supported
+    from spa_mj.scenario import scenario_from_dict
+    from spa_mj.infra.tomlfile import read_toml
 
     p = Path(path)
     raw = read_toml(p, "sweep file")
@@ -129,7 +129,7 @@ def load_design(path: str | Path) -> tuple[list[tuple[dict, object]], dict]:
 
 def _done(folder: Path, scenario) -> dict | None:
     """The metrics of a complete point folder holding ``scenario``'s output, else None."""
-    from .scenario import load_scenario
+    from spa_mj.scenario import load_scenario
 
     try:
         man = read_manifest(folder)
@@ -153,16 +153,16 @@ def run_sweep(path: str | Path, out: str | Path, workers: int = 1, executor: str
         The sweep file.
     out : str or Path
         The study folder: absent, empty, or an earlier study (it is claimed
-        for the whole run; see :class:`spa_mj.folders.study_folder`).
+        for the whole run; see :class:`spa_mj.infra.folders.study_folder`).
     workers : int
         Worker processes (``"process"``, local ``"dask"``), or threads for the
         MuJoCo points (``"threads"``; its analytic points use that many
         processes).
     executor : {"process", "threads", "batch", "serial", "dask"}
-        See :mod:`spa_mj.executors`.
+        See :mod:`spa_mj.studies.executors`.
     plots : bool
         Write every point's figures, and the study figures
-        (``study_<metric>.png``, :func:`spa_mj.studyplots.write_study_figures`).
+        (``study_<metric>.png``, :func:`spa_mj.studies.studyplots.write_study_figures`).
     progress : callable, optional
         Receives the study's message lines (the count of points to run); by
         default they go to the progress stream (stderr) unless ``quiet``.
@@ -180,7 +180,7 @@ def run_sweep(path: str | Path, out: str | Path, workers: int = 1, executor: str
     Raises
     ------
     ScenarioError, OutFolderError
-        Before anything runs (exit 2); :class:`spa_mj.executors.ExecutorError`
+        Before anything runs (exit 2); :class:`spa_mj.studies.executors.ExecutorError`
         (a ScenarioError) when the dask scheduler cannot be reached.
     """
     points, design = load_design(path)
@@ -248,19 +248,19 @@ def _cluster_line(client, scheduler: str) -> str:
 
 
 def _row_of(i: int, point: dict, pid: str, doc: dict) -> dict:
-    from .executors import _row
+    from spa_mj.studies.executors import _row
 
     return _row((i, point, None, Path(pid), False), doc)
 
 
 def _study_figures(study: Path, rows: list[dict], design: dict, say) -> None:
-    """The study figures of :mod:`spa_mj.studyplots` (added to the study's manifest)."""
+    """The study figures of :mod:`spa_mj.studies.studyplots` (added to the study's manifest)."""
     try:
-        from .studyplots import write_study_figures
+        from spa_mj.studies.studyplots import write_study_figures
     except ModuleNotFoundError as exc:
         if exc.name != f"{__package__}.studyplots":
             raise
-        say("sweep: no study figures (spa_mj.studyplots is not installed)")
+        say("sweep: no study figures (spa_mj.studies.studyplots is not installed)")
         return
     spec = {"kind": design["kind"], "keys": list(design["keys"])}
     if design["kind"] == "grid":

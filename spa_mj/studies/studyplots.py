@@ -50,7 +50,7 @@ METRIC_UNITS = {
     "lost_track_at": "s",
 }
 
-_TMP = ".spa-mj-tmp-"  # spa_mj.folders' temporary marker: a killed write is cleaned up as stale
+_TMP = ".spa-mj-tmp-"  # spa_mj.infra.folders' temporary marker: a killed write is cleaned up as stale
 _DIV_COLOR, _FAIL_COLOR = "tab:red", "black"
 
 
@@ -75,8 +75,8 @@ def key_unit(dotted: str) -> str:
         section, or a name the schema does not know.
     """
     try:
-        from .schema import is_subsection, keys_of
-        from .scenario.sections import SECTIONS, PlantConfig
+        from spa_mj.infra.schema import is_subsection, keys_of
+        from spa_mj.scenario.sections import SECTIONS, PlantConfig
     except Exception:  # the scenario package being unavailable must not cost the figure
         return ""
     head, _, rest = dotted.partition(".")
@@ -442,7 +442,7 @@ def build_study_figure(rows: list[dict], design: dict, metric: str = "rms_error_
     ValueError
         A malformed design.
     """
-    from .plots import pyplot
+    from spa_mj.run.plots import pyplot
 
     if not isinstance(metric, str) or not metric.isidentifier():
         raise ValueError(f"metric must be a column name, got {metric!r:.60}")
@@ -498,7 +498,7 @@ def write_study_figures(folder: Path, rows: list[dict], design: dict,
     """
     import warnings
 
-    from .plots import pyplot
+    from spa_mj.run.plots import pyplot
 
     folder = Path(folder)
     out = []

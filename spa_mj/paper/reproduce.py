@@ -9,7 +9,7 @@ same parts are run again with the input scale *fixed* to run 1's engaged
 values (:data:`FIXED`), with a scan of ε that finds where the network
 disengages. Writes one results folder per run, the comparison figures,
 ``summary.json`` (the runs, the claims, the fixed σ) and ``report.md``
-(:mod:`spa_mj.reproduce_report`: every claim with its preset, runs and command).
+(:mod:`spa_mj.paper.report`: every claim with its preset, runs and command).
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .assemble import assemble
-from .engines import check_supported, simulate
-from .progress import Progress
-from .results import atomic_folder, write_results
-from .reproduce_report import HH_OFF, claims, command, fmt, report
-from .scenario import load_scenario
+from spa_mj.run.assemble import assemble
+from spa_mj.engines import check_supported, simulate
+from spa_mj.infra.progress import Progress
+from spa_mj.run.results import atomic_folder, write_results
+from spa_mj.paper.report import HH_OFF, claims, command, fmt, report
+from spa_mj.scenario import load_scenario
 
 __all__ = ["RUNS", "FIXED", "fixed_scale", "reproduce"]
 
@@ -93,7 +93,7 @@ def _overrides(run: Run, engine: str, quick: bool, sigma: list[float] | None = N
 
 def fixed_scale(engine: str = "analytic", quick: bool = False) -> list[float]:
     """Run 1's ``auto`` input scale σ (docs/equations.md §5), the ``fixed`` runs' list."""
-    from .controllers.network import input_scale
+    from spa_mj.controllers.network import input_scale
 
     sc = load_scenario(None, _overrides(RUN1, engine, quick))
     return [float(v) for v in input_scale(sc, assemble(sc).controller.surface)]
@@ -102,7 +102,7 @@ def fixed_scale(engine: str = "analytic", quick: bool = False) -> list[float]:
 def _figures(records: dict, out: Path, rows: list[dict] | None = None) -> None:
     """``paper_figs_3_to_6.png`` (the two engaged runs) and ``tracking_errors.png``;
     a run that is missing leaves its panel empty."""
-    from .plots import pyplot
+    from spa_mj.run.plots import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
@@ -184,7 +184,7 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
         Receives one line per finished run (its metrics), unless ``quiet``.
     quiet : bool
         No progress output at all (neither the per-run lines nor the
-        :class:`spa_mj.progress.Progress` counter on stderr).
+        :class:`spa_mj.infra.progress.Progress` counter on stderr).
 
     Returns
     -------
@@ -228,7 +228,7 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
 
 def _network(rec, t_steady: float) -> dict:
     """``max_hh`` over the run, ``max_hh_ss`` over the steady window and ``engaged_ss``
-    (``max_hh_ss`` >= :data:`~spa_mj.reproduce_report.HH_OFF`)."""
+    (``max_hh_ss`` >= :data:`~spa_mj.paper.report.HH_OFF`)."""
     hh = np.asarray(rec.hh, dtype=float)
     ss = np.asarray(rec.t) >= t_steady - 1e-12
     whole, steady = hh[np.isfinite(hh)], hh[ss & np.isfinite(hh)]

@@ -3,7 +3,7 @@
 Both engines start from :func:`assemble`, so they run the very same objects.
 The controller and the disturbance are built by the factory their ``kind``
 registered (:data:`spa_mj.controllers.CONTROLLERS`,
-:data:`spa_mj.signals.DISTURBANCES`); an unregistered kind raises.
+:data:`spa_mj.model.signals.DISTURBANCES`); an unregistered kind raises.
 """
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import CONTROLLERS, Controller
-from .plant import Plant
-from .scenario import Scenario, SimConfig
-from .sensors import Sensor, make_sensor
-from .signals import DISTURBANCES, Disturbance, SineReference
+from spa_mj.controllers import CONTROLLERS, Controller
+from spa_mj.model.plant import Plant
+from spa_mj.scenario import Scenario, SimConfig
+from spa_mj.model.sensors import Sensor, make_sensor
+from spa_mj.model.signals import DISTURBANCES, Disturbance, SineReference
 
 __all__ = ["Assembly", "assemble", "make_reference", "make_disturbance", "make_controller", "make_sensor"]
 
@@ -63,8 +63,8 @@ def make_disturbance(sc: Scenario) -> Disturbance:
 
     Raises
     ------
-    spa_mj.registry.UnknownKind
-        ``disturbance.kind`` is not registered (a :class:`~spa_mj.errors.ScenarioError`).
+    spa_mj.infra.registry.UnknownKind
+        ``disturbance.kind`` is not registered (a :class:`~spa_mj.infra.errors.ScenarioError`).
     """
     return DISTURBANCES.get(sc.disturbance.kind).factory(sc)
 
@@ -80,8 +80,8 @@ def make_controller(sc: Scenario, reference: SineReference | None = None) -> Con
 
     Raises
     ------
-    spa_mj.registry.UnknownKind
-        ``controller.kind`` is not registered (a :class:`~spa_mj.errors.ScenarioError`).
+    spa_mj.infra.registry.UnknownKind
+        ``controller.kind`` is not registered (a :class:`~spa_mj.infra.errors.ScenarioError`).
     """
     factory = CONTROLLERS.get(sc.controller.kind).factory
     return factory(sc, reference if reference is not None else make_reference(sc))

@@ -1,4 +1,4 @@
-"""Metrics of one run (docs/equations.md §8): pure functions over a :class:`~spa_mj.record.Record`."""
+"""Metrics of one run (docs/equations.md §8): pure functions over a :class:`~spa_mj.engines.record.Record`."""
 
 from __future__ import annotations
 

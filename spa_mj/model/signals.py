@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .registry import Registry
-from .schema import Choice, Integer, Real, Section, key, kind_key
+from spa_mj.infra.registry import Registry
+from spa_mj.infra.schema import Choice, Integer, Real, Section, key, kind_key
 
 __all__ = [
     "SineReference",

@@ -37,7 +37,7 @@ import sys
 import tempfile
 from pathlib import Path, PurePosixPath
 
-from . import __version__
+from spa_mj import __version__
 
 __all__ = ["MANIFEST", "KINDS", "OutFolderError", "atomic_folder", "study_folder", "read_manifest",
            "clean_stale_in", "write_text_atomic"]

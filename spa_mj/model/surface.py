@@ -9,8 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import plant as _plant
-from .plant import CMDParams
+from spa_mj.model import plant as _plant
+from spa_mj.model.plant import CMDParams
 
 __all__ = ["routh_hurwitz", "check_hurwitz", "SurfaceState", "ErrorSurface", "floats4"]
 

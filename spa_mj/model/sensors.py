@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .schema import Choice, Either, Integer, ListOf, Real, Section, key
+from spa_mj.infra.schema import Choice, Either, Integer, ListOf, Real, Section, key
 
 __all__ = ["SensorConfig", "Sensor", "SampledReader", "make_sensor", "MAX_COUNTS"]
 

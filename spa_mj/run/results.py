@@ -2,7 +2,7 @@
 
 :func:`write_results` writes a run's files into an open output folder; the
 folders themselves (complete or absent, a manifest of what the tool wrote, a
-claim against concurrent writers) are :mod:`spa_mj.folders`, whose names are
+claim against concurrent writers) are :mod:`spa_mj.infra.folders`, whose names are
 re-exported here.
 """
 
@@ -16,8 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .folders import KINDS, MANIFEST, OutFolderError, atomic_folder, read_manifest, study_folder, write_text_atomic
-from .metrics import compute_metrics
+from spa_mj.infra.folders import (
+    KINDS,
+    MANIFEST,
+    OutFolderError,
+    atomic_folder,
+    read_manifest,
+    study_folder,
+    write_text_atomic,
+)
+from spa_mj.run.metrics import compute_metrics
 
 __all__ = ["MANIFEST", "KINDS", "OutFolderError", "atomic_folder", "study_folder", "write_results",
            "metrics_document", "versions", "write_text_atomic", "read_manifest"]
@@ -87,7 +95,7 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     dict
         The metrics document.
     """
-    from .scenario import to_toml
+    from spa_mj.scenario import to_toml
 
     folder = Path(folder)
     folder.mkdir(exist_ok=True)
@@ -103,7 +111,7 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     if record.extra.get("mujoco_log"):
         (folder / "MUJOCO_LOG.TXT").write_text(record.extra["mujoco_log"], encoding="utf-8")
     if plots:
-        from .plots import plot_run
+        from spa_mj.run.plots import plot_run
 
         plot_run(record, folder)
     return doc

@@ -34,8 +34,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..design import MAX_SEED
-from ..errors import ScenarioError
+from spa_mj.studies.design import MAX_SEED
+from spa_mj.infra.errors import ScenarioError
 
 __all__ = ["METRICS", "OVER", "MAX_CHOICES", "Param", "TuneSpec", "load_tuning"]
 
@@ -188,8 +188,8 @@ class TuneSpec:
         ScenarioError
             The combination of values is refused (e.g. gains without a stabilizing LQR).
         """
-        from ..engines import check_supported
-        from ..scenario import scenario_from_dict
+        from spa_mj.engines import check_supported
+        from spa_mj.scenario import scenario_from_dict
 
         sc = scenario_from_dict(self.base_raw, self.where, self.overrides(params, variant))
         check_supported(sc)
@@ -291,7 +291,7 @@ def _objective(p: Path, obj) -> tuple[str, str]:
 
 def _variants(p: Path, raw) -> list[dict]:
     """``[variants]`` drawn exactly as a ``[random]`` sweep draws its points (docs/studies.md)."""
-    from ..design import random_points
+    from spa_mj.studies.design import random_points
 
     try:
         return random_points(p, raw)[0]
@@ -308,10 +308,10 @@ def load_tuning(path: str | Path) -> TuneSpec:
     ScenarioError
         One line naming the file and the key.
     """
-    from ..assemble import assemble
-    from ..design import base_and_set, read_base
-    from ..scenario import scenario_from_dict
-    from ..tomlfile import read_toml
+    from spa_mj.run.assemble import assemble
+    from spa_mj.studies.design import base_and_set, read_base
+    from spa_mj.scenario import scenario_from_dict
+    from spa_mj.infra.tomlfile import read_toml
 
     p = Path(path)
     raw = read_toml(p, "tuning file")

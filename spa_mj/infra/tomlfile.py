@@ -1,6 +1,6 @@
 """Read one small TOML file defensively.
 
-Every failure becomes a :class:`~spa_mj.errors.ScenarioError` whose message
+Every failure becomes a :class:`~spa_mj.infra.errors.ScenarioError` whose message
 is one line naming the file. The limits (documented in docs/scenario.md):
 
 - ``MAX_BYTES`` (1 MiB): larger files are refused; at most ``MAX_BYTES + 1``
@@ -21,7 +21,7 @@ import stat
 import tomllib
 from pathlib import Path
 
-from .errors import ScenarioError
+from spa_mj.infra.errors import ScenarioError
 
 __all__ = ["MAX_BYTES", "MAX_DEPTH", "read_toml", "parse_toml", "depth"]
 

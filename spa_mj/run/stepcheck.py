@@ -81,7 +81,7 @@ def refinement_problem(plant, sim) -> str | None:
     """
     if not sim.step_check:
         return None
-    from .engines import unsupported
+    from spa_mj.engines import unsupported
 
     fine, _ = refine(sim)
     problem = unsupported(plant, fine)
@@ -113,7 +113,7 @@ def compare(record, fine, t_steady: float) -> dict:
         not a finite number on one of the runs), ``converged`` (bool) and,
         when not converged, ``reason`` (one sentence).
     """
-    from .metrics import compute_metrics
+    from spa_mj.run.metrics import compute_metrics
 
     base, ref = compute_metrics(record, t_steady), compute_metrics(fine, t_steady)
     rel: dict = {}
@@ -168,12 +168,12 @@ def run(assembly) -> tuple[object, dict]:
         The scenario cannot run, or its refined run cannot
         (:func:`refinement_problem`), checked before anything runs.
     """
-    from .engines import require_supported, simulate
+    from spa_mj.engines import require_supported, simulate
 
     require_supported(assembly)
     problem = refinement_problem(assembly.plant, assembly.sim)
     if problem is not None:
-        from .errors import ScenarioError
+        from spa_mj.infra.errors import ScenarioError
 
         where = getattr(assembly.scenario, "source", None)
         raise ScenarioError(f"{where}: {problem}" if where else problem)

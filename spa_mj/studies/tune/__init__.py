@@ -1,7 +1,7 @@
 """``spa-mj tune``: tune a controller's parameters with Optuna under one trial budget.
 
 ``spa-mj tune TUNE.toml --trials N [--out DIR] [--workers N] [--executor E] [--scheduler ADDR]``
-reads a tuning file (:mod:`spa_mj.tune.spec`, docs/tuning.md), runs ``N``
+reads a tuning file (:mod:`spa_mj.studies.tune.spec`, docs/tuning.md), runs ``N``
 trials of a seeded TPE sampler and writes the study folder ``DIR``
 (default ``results/tune-<file>``):
 
@@ -11,7 +11,7 @@ trials of a seeded TPE sampler and writes the study folder ``DIR``
     another tuning problem is refused (exit 2), and so is a folder another
     spa-mj process is writing.
 ``trials.csv``
-    Every trial of every invocation (:func:`spa_mj.tune.output.write_trials_csv`).
+    Every trial of every invocation (:func:`spa_mj.studies.tune.output.write_trials_csv`).
 ``best.toml``
     The best trial's scenario, resolved; ``spa-mj simulate best.toml`` runs it.
 ``history.png``, ``importance.png``
@@ -20,7 +20,7 @@ trials of a seeded TPE sampler and writes the study folder ``DIR``
     One results folder per run (trial x variant), as a sweep writes them.
 
 How failed runs count and why the results are reproducible:
-:mod:`spa_mj.tune.study`. Exit status: 0, or 1 when no trial has a finite
+:mod:`spa_mj.studies.tune.study`. Exit status: 0, or 1 when no trial has a finite
 value (no ``best.toml``); 2 for bad input, before anything runs.
 """
 
@@ -55,7 +55,7 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
     workers : int
         Trials asked per batch, and the executor's workers.
     executor : {"process", "threads", "batch", "serial", "dask"}
-        How a batch's runs are executed (:func:`spa_mj.sweep.execute`).
+        How a batch's runs are executed (:func:`spa_mj.studies.sweep.execute`).
     scheduler : str, optional
         Address of a dask scheduler (``executor="dask"``).
     quiet : bool
@@ -74,11 +74,11 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
     ScenarioError, OutFolderError
         Before anything runs (exit 2).
     """
-    from ..errors import ScenarioError
-    from ..folders import study_folder
-    from .output import FILES, write_best, write_figures, write_trials_csv
-    from .spec import load_tuning
-    from .study import open_study, run_trials
+    from spa_mj.infra.errors import ScenarioError
+    from spa_mj.infra.folders import study_folder
+    from spa_mj.studies.tune.output import FILES, write_best, write_figures, write_trials_csv
+    from spa_mj.studies.tune.spec import load_tuning
+    from spa_mj.studies.tune.study import open_study, run_trials
 
     if isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_TRIALS:
         raise ScenarioError(f"--trials must be an integer from 1 to {MAX_TRIALS}, got {trials!r:.40}")
@@ -90,7 +90,7 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
     if trials * len(spec.variants) > MAX_RUNS:
         raise ScenarioError(f"{spec.path}: {trials} trials x {len(spec.variants)} variants = "
                             f"{trials * len(spec.variants)} runs, more than the limit of {MAX_RUNS} per invocation")
-    from ..progress import Progress
+    from spa_mj.infra.progress import Progress
     with study_folder(out, "tune", FILES) as folder:
         study = open_study(folder / "study.db", spec.identity())
         before = len(study.trials)
@@ -117,7 +117,7 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
 
 def add_arguments(parser) -> None:
     """The options of ``spa-mj tune``."""
-    from ..cli import MAX_WORKERS, int_range
+    from spa_mj.infra.console import MAX_WORKERS, int_range
 
     parser.add_argument("tuning", help="tuning TOML file (docs/tuning.md)")
     parser.add_argument("--trials", type=int_range(1, MAX_TRIALS), required=True, metavar="N",

@@ -1,7 +1,7 @@
 """The project's user-facing input error.
 
 :class:`ScenarioError` lives here, in a module with no imports of its own, so
-that low-level readers (:mod:`spa_mj.tomlfile`) and the scenario package can
+that low-level readers (:mod:`spa_mj.infra.tomlfile`) and the scenario package can
 both raise it without an import cycle. It is re-exported as
 ``spa_mj.scenario.ScenarioError``; the command line turns it into one line on
 stderr and exit status 2.

@@ -16,7 +16,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from ..folders import write_text_atomic
+from spa_mj.infra.folders import write_text_atomic
 
 __all__ = ["FILES", "write_trials_csv", "best_trial", "write_best", "write_figures"]
 
@@ -78,7 +78,7 @@ def write_best(study, spec, folder: Path):
     parameters, no variant drawn); the header lists the variants' values.
     Returns the best trial, or None (and no file) when no trial finished with a finite value.
     """
-    from ..scenario import to_toml
+    from spa_mj.scenario import to_toml
 
     best = best_trial(study)
     if best is None:
@@ -131,7 +131,7 @@ def write_figures(study, spec, folder: Path) -> list[Path]:
     """``history.png`` (every trial's value and the best so far) and ``importance.png``."""
     import warnings
 
-    from ..plots import pyplot
+    from spa_mj.run.plots import pyplot
 
     plt = pyplot()
     trials = sorted(study.trials, key=lambda t: t.number)

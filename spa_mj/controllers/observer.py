@@ -23,7 +23,7 @@ control rate in sampled mode, where the observer is the exact zero-order-hold
 discretisation of the design so that this update lands on it).
 :func:`make_observed` is what the controller
 registry calls when a scenario asks for the observer
-(:func:`spa_mj.controllers.base.with_estimator`).
+(:func:`spa_mj.controllers.registry.with_estimator`).
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ import warnings
 
 import numpy as np
 
-from . import plant as _plant
-from .controllers.base import Controller
-from .errors import ScenarioError
+from spa_mj.model import plant as _plant
+from spa_mj.controllers.base import Controller
+from spa_mj.infra.errors import ScenarioError
 
 __all__ = [
     "C_MEASURED",
@@ -407,7 +407,7 @@ def make_observed(sc, inner: Controller) -> Observed:
     ------
     ValueError
         The nominal model is not observable from the angles, or no gain (a bad input at validation).
-    spa_mj.errors.ScenarioError
+    spa_mj.infra.errors.ScenarioError
         Sampled mode with ``observer_gain = "place"`` and
         ``sim.control_period · max|λ| > π``.
 

@@ -20,7 +20,7 @@ import dataclasses
 import math
 from typing import Any, ClassVar
 
-from .errors import ScenarioError
+from spa_mj.infra.errors import ScenarioError
 
 __all__ = [
     "Check",

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError
+from spa_mj.infra.errors import ScenarioError
 
 __all__ = ["STUDY_NAME", "open_study", "run_trials", "trial_seed"]
 
@@ -47,7 +47,7 @@ def open_study(db: Path, identity: str):
     """
     import optuna
 
-    from ..folders import OutFolderError
+    from spa_mj.infra.folders import OutFolderError
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     existed = db.exists()
@@ -70,8 +70,8 @@ def open_study(db: Path, identity: str):
 
 
 def _aggregate(values: list[float], over: str) -> float:
-    """The objective over the variants: mean, CVaR95 (:func:`spa_mj.stats.cvar`) or max."""
-    from ..stats import cvar
+    """The objective over the variants: mean, CVaR95 (:func:`spa_mj.studies.stats.cvar`) or max."""
+    from spa_mj.studies.stats import cvar
 
     if over == "mean":
         return float(np.mean(values))
@@ -93,8 +93,8 @@ def _why(row: dict, status: str) -> str:
 
 def _evaluate(spec, batch: list, runs: Path, workers: int, executor: str, scheduler, cache: dict) -> list[dict]:
     """Run every variant of every trial in ``batch`` (``[(number, params), ...]``); one result per trial."""
-    from ..executors import execute
-    from ..sweep import point_id
+    from spa_mj.studies.executors import execute
+    from spa_mj.studies.sweep import point_id
 
     results = [{"number": n, "params": params, "status": "ok", "values": [None] * len(spec.variants),
                 "variant_status": [None] * len(spec.variants), "folders": [None] * len(spec.variants),
@@ -155,7 +155,7 @@ def run_trials(spec, study, n_new: int, runs: Path, workers: int = 1, executor: 
     workers : int
         Trials per batch, and workers of the executor.
     executor : str
-        A :func:`spa_mj.sweep.execute` executor.
+        A :func:`spa_mj.studies.sweep.execute` executor.
     on_trial : callable, optional
         Called with each told result (dict: number, params, value, status, ...).
 

@@ -1,6 +1,6 @@
 """A registry of kinds: ``kind -> (config class, factory)``.
 
-``spa_mj.controllers.CONTROLLERS`` and ``spa_mj.signals.DISTURBANCES`` are
+``spa_mj.controllers.CONTROLLERS`` and ``spa_mj.model.signals.DISTURBANCES`` are
 instances. The scenario loader reads a section's ``kind``, looks it up here
 to learn which config class (and so which keys) applies, and assembly calls
 the factory. Adding a kind is one :meth:`Registry.register` call next to its
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
-from .errors import ScenarioError
+from spa_mj.infra.errors import ScenarioError
 
 __all__ = ["Entry", "Registry", "UnknownKind"]
 
@@ -51,7 +51,7 @@ class Registry:
             Frozen dataclass of the kind's keys; ``config_cls().kind`` must be ``kind``.
         factory : callable
             Builds the run object from a validated scenario (the signature is
-            the section's: see :mod:`spa_mj.assemble`).
+            the section's: see :mod:`spa_mj.run.assemble`).
 
         Raises
         ------

@@ -1,0 +1,1 @@
+"""The paper's simulation section reproduced: runs, claims and the report."""

@@ -1,0 +1,1 @@
+"""Many runs: sweeps and their design, executors, statistics, study figures, margins and tuning."""
