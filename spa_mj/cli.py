@@ -112,6 +112,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 MODULE_COMMANDS = {
+    "keys": ("spa_mj.scenario.keys", "list the scenario keys (name, default, unit, range, meaning), or --outputs"),
     "margin": ("spa_mj.studies.margin_command", "find the largest value of a key for which a metric stays within a limit"),
     "tune": ("spa_mj.studies.tune", "tune a controller's parameters with Optuna under one trial budget"),
 }
@@ -156,22 +157,12 @@ def _fmt(v, unit="") -> str:
 
 
 def cmd_simulate(args) -> int:
-    from spa_mj.run import stepcheck
-    from spa_mj.run.assemble import assemble
-    from spa_mj.engines import check_supported
-    from spa_mj.infra.errors import ScenarioError
-    from spa_mj.run.results import atomic_folder, write_results
+    from spa_mj.run import pipeline
 
     sc = _load(args)
-    check_supported(sc)
-    problem = stepcheck.refinement_problem(sc.plant.model, sc.sim)
-    if problem is not None:
-        raise ScenarioError(f"{sc.source}: {problem}" if getattr(sc, "source", None) else problem)
-    assembly = assemble(sc)
     out = Path(args.out) if args.out else _default_out(args, sc)
-    with atomic_folder(out, "run") as folder:  # refuses a bad --out before the run
-        record, extra = stepcheck.run(assembly)
-        doc = write_results(record, sc, folder, plots=not args.no_plots, extra_metrics=extra)
+    result = pipeline.run(sc, out, plots=not args.no_plots)  # refuses a bad --out before the run
+    record, doc = result.record, result.metrics
     _say(f"scenario   {sc.source}")
     _say(f"engine     {record.engine}   controller {record.controller}   "
          f"t_final {sc.sim.t_final:g} s   wall {record.wall_time_s:.2f} s   steps {record.steps}")
@@ -182,18 +173,27 @@ def cmd_simulate(args) -> int:
     _say(f"int u^2 dt         {_fmt(doc['control_energy'], ' N^2 m^2 s')}")
     _say(f"final adaptive     {_fmt(doc['final_adaptive'])}")
     _say(f"results            {out}")
-    warning = stepcheck.warning_line(extra)
-    if warning is not None:  # the run itself succeeded: the exit status is unchanged
+    _say(f"status             {_numerics_text(doc)}")
+    from spa_mj.run.stepcheck import warning_line
+
+    warning = warning_line(doc)
+    if warning is not None:
         print(_line(f"spa-mj: {warning}"), file=sys.stderr)
-    if record.diverged:
-        at = "n/a" if record.diverged_at is None else f"{record.diverged_at:.6g}"
-        _say(f"DIVERGED at t = {at} s: {record.reason}")
-        return 1
-    if doc.get("lost_track"):
-        _say(f"LOST TRACK at t = {doc['lost_track_at']:.6g} s: |e| > sim.max_tracking_error = "
-             f"{sc.sim.max_tracking_error:g} rad after sim.t_steady = {sc.sim.t_steady:g} s")
-        return 1
-    return 0
+    if result.status_line is not None:
+        _say(result.status_line)
+    return result.exit_code
+
+
+def _numerics_text(doc: dict) -> str:
+    """``ok (RK4, h = 2e-05 s, sentinel 0.24, 0 refinements)``: the status and how it was earned."""
+    n = doc.get("numerics") or {}
+    parts = []
+    if n.get("timestep_used") is not None:
+        parts.append(f"{doc.get('integrator', '')}, h = {n['timestep_used']:g} s".lstrip(", "))
+        if n.get("sentinel") is not None and doc.get("max_loop_gain") is not None:
+            parts.append(f"sentinel {n['sentinel']:.3g}")
+    parts.append(f"{n.get('refinements', 0)} refinement{'' if n.get('refinements') == 1 else 's'}")
+    return f"{doc['status']} ({', '.join(parts)})"
 
 
 def cmd_linearize(args) -> int:
@@ -210,10 +210,12 @@ def cmd_reproduce(args) -> int:
     rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots, progress=_say,
                      **kwargs)
     _say(f"report     {Path(args.out) / 'report.md'}")
-    diverged = [r["name"] for r in rows if r["diverged"]]
-    if diverged:
-        _say(f"DIVERGED   {', '.join(diverged)}")
-    return 1 if diverged else 0
+    by = {s: [r["name"] for r in rows if r["status"] == s] for s in ("lost_track", "diverged", "unresolved")}
+    for status, label in (("lost_track", "LOST TRACK"), ("diverged", "DIVERGED"), ("unresolved", "UNRESOLVED")):
+        if by[status]:
+            _say(f"{label:<10} {', '.join(by[status])}")
+    # the literal preset losing track is the paper's finding reproduced, not a failure of the command
+    return 3 if by["unresolved"] else 1 if by["diverged"] else 0
 
 
 def _accepts(func, name: str) -> bool:
@@ -231,8 +233,9 @@ def cmd_sweep(args) -> int:
     rows = run_sweep(args.sweep, out, workers=args.workers, executor=args.executor, plots=args.plots,
                      quiet=args.quiet, scheduler=args.scheduler)
     failed = [r for r in rows if r["status"] == "failed"]
-    diverged = sum(r["status"] == "diverged" for r in rows)
-    _say(f"summary    {out / 'summary.csv'}   ({len(rows)} points, {diverged} diverged, {len(failed)} failed)")
+    counts = ", ".join(f"{sum(r['status'] == s for r in rows)} {s}" for s in ("ok", "lost_track", "diverged",
+                                                                              "unresolved", "failed"))
+    _say(f"summary    {out / 'summary.csv'}   ({len(rows)} points: {counts})")
     for r in failed:
         _say(f"  point {r['index']} failed: {r['error']}")
     return 1 if failed else 0

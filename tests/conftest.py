@@ -52,3 +52,13 @@ def run1_engaged():
 def run1_literal():
     """The paper's run 1 with the literal (unscaled) preset, 20 s."""
     return run_analytic("controller.rbf.input_scale=literal")
+
+
+def untimed(doc):
+    """A metrics document without its timings (every key ending in ``time_s``, nested ones too):
+    the only entries two runs of the same scenario may differ in."""
+    if isinstance(doc, list):
+        return [untimed(v) for v in doc]
+    if isinstance(doc, dict):
+        return {k: untimed(v) for k, v in doc.items() if not k.endswith("time_s")}
+    return doc

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
+from tests.conftest import untimed
 from spa_mj.run import results
 from spa_mj.scenario import load_scenario, to_toml
 
@@ -309,7 +310,7 @@ def test_reproduce_quiet_reaches_reproduce(tmp_path, monkeypatch, capsys):
 
     def fake(out, engine="analytic", quick=False, plots=True, progress=print, quiet=False):
         seen.append(quiet)
-        return [{"name": "run1", "diverged": False}]
+        return [{"name": "run1", "diverged": False, "status": "ok"}]
 
     monkeypatch.setattr(rep, "reproduce", fake)
     assert cli.main(["reproduce", "--quick", "--out", str(tmp_path / "r"), "--quiet"]) == 0
@@ -346,7 +347,6 @@ def test_simulate_in_a_fresh_process_gives_the_sweeps_bits(tmp_path):
     row = run_sweep(f, tmp_path / "study", executor="serial", quiet=True)[0]
     one = json.loads((tmp_path / "one" / "metrics.json").read_text(encoding="utf-8"))
     pt = json.loads((tmp_path / "study" / row["folder"] / "metrics.json").read_text(encoding="utf-8"))
-    untimed = lambda d: {k: v for k, v in d.items() if not k.endswith("time_s")}  # noqa: E731
     assert untimed(one) == untimed(pt) and one["rms_error_ss"] is not None
     with np.load(tmp_path / "one" / "trajectory.npz") as a, np.load(tmp_path / "study" / row["folder"] /
                                                                      "trajectory.npz") as b:

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import untimed
+
 from spa_mj import cli
 from spa_mj.studies.sweep import run_sweep
 
@@ -126,7 +128,7 @@ def _rows(out: Path) -> list[dict]:
 def _untimed(doc: dict) -> dict:
     """``doc`` without its clock readings (``wall_time_s``, ``setup_time_s``, ...) and
     the ``resumed`` mark."""
-    return {k: v for k, v in doc.items() if not k.endswith("time_s") and k != "resumed"}
+    return {k: v for k, v in untimed(doc).items() if k != "resumed"}
 
 
 def _same_points(a: Path, b: Path) -> None:

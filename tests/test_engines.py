@@ -16,6 +16,7 @@ import pytest
 
 from spa_mj import engines
 from spa_mj.run.assemble import assemble
+from spa_mj.run.pipeline import validate
 from spa_mj.controllers.base import Controller
 from spa_mj.engines.outcome import Tape, exception_problem, state_problem, violations
 from spa_mj.model.plant import Plant
@@ -34,7 +35,7 @@ def with_sim(a, **changes):
     return dataclasses.replace(a, sim=dataclasses.replace(a.sim, **changes))
 
 
-# ----------------------------------------------------------------- check_supported
+# ------------------------------------------------- what the engines support (pipeline.validate)
 
 
 def _unsupported_cases():
@@ -54,9 +55,9 @@ def _unsupported_cases():
 
 
 @pytest.mark.parametrize("name, sc, key", _unsupported_cases(), ids=[c[0] for c in _unsupported_cases()])
-def test_check_supported_refuses_in_one_line(name, sc, key):
+def test_validate_refuses_what_the_engine_cannot_run_in_one_line(name, sc, key):
     with pytest.raises(ScenarioError) as err:
-        engines.check_supported(sc)
+        validate(sc)
     msg = str(err.value)
     assert key in msg and "\n" not in msg
     # simulate refuses the same way, before anything runs
@@ -64,16 +65,16 @@ def test_check_supported_refuses_in_one_line(name, sc, key):
         engines.simulate(assemble(sc))
 
 
-def test_check_supported_accepts_what_the_engines_run():
+def test_validate_accepts_what_the_engines_run():
     base = load_scenario(None, [])
     R = dataclasses.replace
-    engines.check_supported(base)
-    engines.check_supported(base.replace(plant=R(base.plant, drive_friction=0.1), sim=R(base.sim, engine="mujoco")))
-    engines.check_supported(base.replace(sim=R(base.sim, engine="mujoco", control_mode="sampled",
+    validate(base)
+    validate(base.replace(plant=R(base.plant, drive_friction=0.1), sim=R(base.sim, engine="mujoco")))
+    validate(base.replace(sim=R(base.sim, engine="mujoco", control_mode="sampled",
                                                control_period=2e-3)))
     # the limit is inclusive and the scenario's own: exactly LIMITS["mujoco_steps"] steps pass
     n = engines.max_mujoco_steps()
-    engines.check_supported(base.replace(sim=R(base.sim, engine="mujoco", timestep=1e-5, t_final=n * 1e-5)))
+    validate(base.replace(sim=R(base.sim, engine="mujoco", timestep=1e-5, t_final=n * 1e-5)))
 
 
 # ------------------------------------------------------------------- the shared check

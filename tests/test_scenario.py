@@ -304,10 +304,14 @@ def test_work_limits_are_checked_before_anything_runs():
     assert load_scenario(None, [f"reference.frequency={w_max * 0.999!r}"]).reference.frequency > 3000
     assert "reference.frequency" in refused(f"reference.frequency={w_max * 1.001!r}")
     assert "disturbance.frequency" in refused("disturbance.frequency=1e6")
-    # MuJoCo steps: only for the MuJoCo engine
-    load_scenario(None, ["sim.timestep=1e-9"])
-    msg = refused("sim.engine=mujoco", "sim.timestep=1e-9", "sim.t_final=100", "sim.t_steady=1")
-    assert "sim.timestep" in msg and "MuJoCo steps" in msg
+    # MuJoCo steps: only for the MuJoCo engine, asked of the engine after assembly (the run pipeline)
+    from spa_mj.run.pipeline import validate
+
+    validate(load_scenario(None, ["sim.timestep=1e-9"]))
+    with pytest.raises(ScenarioError) as info:
+        validate(load_scenario(None, ["sim.engine=mujoco", "sim.timestep=1e-9", "sim.t_final=100", "sim.t_steady=1"]))
+    msg = str(info.value)
+    assert "sim.timestep" in msg and "MuJoCo steps" in msg and "\n" not in msg
     assert "sim.t_final" in refused("sim.t_final=1e6")
 
 

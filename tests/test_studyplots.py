@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from spa_mj.studies import studyplots
+from spa_mj.run import outputs
 from spa_mj.studies.studyplots import build_study_figure, key_unit, write_study_figures
 
 B = [0.0, 0.002, 0.01]
@@ -237,4 +237,4 @@ def test_no_ok_point_still_draws():
         assert not math.isnan(ax.get_xlim()[0])
     finally:
         _close(fig)
-    assert studyplots.METRIC_UNITS["rms_error_ss"] == "rad"
+    assert outputs.unit("rms_error_ss") == "rad"

@@ -164,6 +164,24 @@ class Controller:
         """``hᵀh`` of the network at ``(t, x)``; NaN for a controller without one."""
         return math.nan
 
+    def surface_gain(self, adaptive, hh):
+        """The frozen surface gain ``K`` of ``u = -K s`` along a record, N m per unit of ``s``; None if undefined.
+
+        Parameters
+        ----------
+        adaptive : ndarray (N, n_adaptive)
+            The recorded adaptive state.
+        hh : ndarray (N,)
+            The recorded ``hᵀh``.
+
+        ``f4 K`` is the local loop gain of the surface dynamics
+        ``s' = -f4 K s + ...`` (docs/equations.md §9) that the numerical
+        sentinel compares with the integrator's stability region. Defined by
+        the laws whose torque is a gain times ``s`` (spa, ideal); None for
+        the others (their gains are not a frozen multiple of ``s``).
+        """
+        return None
+
     def diagnostics(self, t: float, x, z) -> tuple[float, float]:
         """Return ``(s, hᵀh)`` at ``(t, x, z)`` for the record."""
         return self.surface.evaluate(t, floats4(x))[1], self.hth(t, x, z)

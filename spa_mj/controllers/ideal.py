@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from spa_mj.infra.schema import kind_key
 from spa_mj.model.surface import ErrorSurface, floats4
 from spa_mj.controllers.base import EMPTY, Controller, ControllerConfig, eps_key
@@ -28,6 +30,10 @@ class IdealController(Controller):
         super().__init__(surface)
         self.eps = float(eps)
         self._inv_f4 = 1.0 / surface.f4
+
+    def surface_gain(self, adaptive, hh):
+        """``K = 1 / (ε f4_nominal)`` at every record point (u = -(F + v + s/ε) / f4)."""
+        return np.full(np.shape(hh), self._inv_f4 / self.eps)
 
     def evaluate(self, t, x, z):
         _, s, v, F = self.surface.evaluate(t, floats4(x))

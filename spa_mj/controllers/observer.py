@@ -368,6 +368,10 @@ class Observed(Controller):
         """``x̂`` out of a controller state ``z`` (a copy), rad and rad/s."""
         return np.array(z[self.x_hat_slice], dtype=float)
 
+    def surface_gain(self, adaptive, hh):
+        """The wrapped controller's (its adaptive state leads ``z``)."""
+        return self.inner.surface_gain(adaptive, hh)
+
     def hth(self, t, x, z):
         z_in, xh = self._split(z)
         return self.inner.hth(t, xh, z_in)

@@ -68,6 +68,10 @@ class SPAController(Controller):
         phidot = self._kg * s * s * hh - self.eta * phi
         return u, np.array([phidot])
 
+    def surface_gain(self, adaptive, hh):
+        """``K = φ̂ hᵀh / (2a²)`` on the record (u = -K s)."""
+        return self._ku * np.asarray(adaptive, dtype=float)[:, 0] * np.asarray(hh, dtype=float)
+
     def hth(self, t, x, z):
         return self._s_hh(t, x)[1]
 

@@ -6,16 +6,18 @@ Both take an :class:`~spa_mj.run.assemble.Assembly`, call the same controller
 object and end every run under the same outcome contract
 (:mod:`spa_mj.engines.outcome`). docs/engines.md describes them.
 
-What an engine cannot run is refused before anything runs by
-:func:`check_supported` (a valid scenario that names the wrong engine for
-it), raising :class:`~spa_mj.scenario.ScenarioError` with one line.
+What an engine cannot run is refused before anything runs, after assembly,
+by :func:`spa_mj.run.pipeline.validate` asking
+:func:`spa_mj.engines.support.unsupported` (a valid scenario that names the
+wrong engine for it), raising :class:`~spa_mj.scenario.ScenarioError` with
+one line; each engine's ``simulate`` asks about itself again.
 """
 
 from __future__ import annotations
 
-from spa_mj.engines.support import EngineError, check_supported, max_mujoco_steps, require_supported, unsupported
+from spa_mj.engines.support import EngineError, max_mujoco_steps, require_supported, unsupported
 
-__all__ = ["simulate", "check_supported", "require_supported", "unsupported", "EngineError", "max_mujoco_steps"]
+__all__ = ["simulate", "require_supported", "unsupported", "EngineError", "max_mujoco_steps"]
 
 
 def simulate(assembly):
@@ -24,7 +26,7 @@ def simulate(assembly):
     Raises
     ------
     ScenarioError
-        The engine cannot run it (:func:`check_supported`).
+        The engine cannot run it (:func:`require_supported`).
     """
     require_supported(assembly)
     if assembly.sim.engine == "analytic":

@@ -17,7 +17,7 @@ rejected trial points never enter. ``wall_time_s`` is the integration loop,
 ``setup_time_s`` the work from the assembly to the loop.
 
 Coulomb friction is not modelled here (it is the MuJoCo engine's, through its
-constraint solver; :func:`spa_mj.engines.check_supported` refuses it);
+constraint solver; :func:`spa_mj.engines.support.unsupported` refuses it);
 backlash is, as the exact dead zone of docs/equations.md §1.
 
 Outcome (:mod:`spa_mj.engines.outcome`): every grid point from ``t = 0`` is
@@ -51,6 +51,30 @@ class _Stop(Exception):
     def __init__(self, t: float, reason: str):
         super().__init__(reason)
         self.t, self.reason = float(t), reason
+
+
+class _WorkBound(Exception):
+    """The solver's work passed :func:`work_bound`: the run stops, its numerics unresolved."""
+
+    def __init__(self, t: float, evaluations: int, bound: int):
+        super().__init__(f"the analytic solver passed its work bound of {bound} right-hand-side evaluations "
+                         f"at t = {t:.6g} s ({evaluations} evaluations): the loop is too stiff or too fast for "
+                         "sim.method at sim.rtol / sim.atol")
+        self.t = float(t)
+
+
+def work_bound(sim) -> int:
+    """The most right-hand-side evaluations one analytic run may spend (docs/engines.md).
+
+    ``LIMITS["analytic_evaluations"]`` plus ``LIMITS["analytic_evaluations_per_point"]``
+    per record point: the paper's run 1 spends about 1.3 per record point, so the
+    bound leaves two orders of magnitude; a run that needs more is stopped and
+    reported ``unresolved`` instead of running without bound.
+    """
+    from spa_mj.scenario import LIMITS
+
+    points = int(round(sim.t_final / sim.record_dt)) + 1
+    return int(LIMITS["analytic_evaluations"] + LIMITS["analytic_evaluations_per_point"] * points)
 
 
 class _Failure(Exception):
@@ -136,6 +160,7 @@ class _Run:
         self.rhs = _Rhs(assembly)
         self.u = assembly.controller.u
         self.tape = tape
+        self.bound = work_bound(sim)
         self.grid = tape.t
         self.peak = 0.0
         self.accepted = 0
@@ -200,6 +225,8 @@ class _Run:
                     raise _Failure(self.rhs.t, f"solver failed: {exc}", t_acc, y_acc) from exc
                 if solver.status == "failed":
                     raise _Failure(solver.t, f"solver failed: {message}", solver.t, solver.y)
+                if self.tape.steps + solver.nfev > self.bound:
+                    raise _WorkBound(solver.t, self.tape.steps + solver.nfev, self.bound)
                 self.peak_at(solver.t, solver.y)
                 j = int(np.searchsorted(t_eval, solver.t, side="right"))
                 if j > i:
@@ -296,7 +323,7 @@ def simulate(assembly) -> Record:
     Raises
     ------
     ScenarioError
-        Friction or sampled control (:func:`spa_mj.engines.check_supported`).
+        Friction or sampled control (:func:`spa_mj.engines.support.unsupported`).
     """
     require_supported(assembly, "analytic")
     setup0 = time.perf_counter()
@@ -319,17 +346,23 @@ def simulate(assembly) -> Record:
     cuts.append(sim.t_final)
     wall0 = time.perf_counter()
     setup = wall0 - setup0
+    extra = {"accepted_steps": 0, "work_bound": run.bound}
     why = state_problem(y[:4], y[4:], tape.bound)
     if why is not None:
         tape.stop(0.0, why)
     else:
         with np.errstate(**FP_RAISE):
-            for k in range(len(cuts) - 1):
-                if noisy:
-                    run.rhs.noise_row = sensor.index(cuts[k])
-                y = run.segment(cuts[k], cuts[k + 1], y, k == len(cuts) - 2)
-                if y is None or tape.stopped_at is not None:
-                    break
+            try:
+                for k in range(len(cuts) - 1):
+                    if noisy:
+                        run.rhs.noise_row = sensor.index(cuts[k])
+                    y = run.segment(cuts[k], cuts[k + 1], y, k == len(cuts) - 2)
+                    if y is None or tape.stopped_at is not None:
+                        break
+            except _WorkBound as exc:  # not a divergence: the numerics are unresolved (spa_mj.run.numerics)
+                tape.stop(exc.t, str(exc))
+                extra["unresolved"] = str(exc)
     wall = time.perf_counter() - wall0
-    return finish(assembly, "analytic", tape, wall, {"accepted_steps": run.accepted}, setup_time_s=setup,
+    extra["accepted_steps"] = run.accepted
+    return finish(assembly, "analytic", tape, wall, extra, setup_time_s=setup,
                   peak_abs_u=run.peak if run.accepted else None)

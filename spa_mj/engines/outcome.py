@@ -276,7 +276,8 @@ def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | 
     ``min(peak_abs_u_cmd, torque_limit)`` (exact: the clip is monotone), so
     that ``peak_abs_u >= max_abs_u``. None (not measured) stays None.
     ``lost_track_at`` is :func:`lost_track_at` with ``sim.t_steady`` and
-    ``sim.max_tracking_error`` (a run that loses track goes on to ``t_final``).
+    ``assembly.max_tracking_error`` (the resolved ``sim.max_tracking_error``;
+    a run that loses track goes on to ``t_final``).
     """
     n = tape.n
     t, X, Z = tape.t[:n], tape.X[:n], tape.Z[:n]
@@ -307,6 +308,5 @@ def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | 
         peak_abs_u=peak_abs_u, extra=dict(extra or {}),
         u_cmd=U, x_measured=None if XM is X else XM, torque_limit=limit, peak_abs_u_cmd=peak_cmd,
     )
-    rec.lost_track_at = lost_track_at(rec.t, rec.e, assembly.sim.t_steady,
-                                      float(getattr(assembly.sim, "max_tracking_error", 0.0)))
+    rec.lost_track_at = lost_track_at(rec.t, rec.e, assembly.sim.t_steady, assembly.max_tracking_error)
     return rec

@@ -6,9 +6,9 @@
 
 from __future__ import annotations
 
-import math
+from spa_mj.scenario.limits import whole_multiple
 
-__all__ = ["EngineError", "max_mujoco_steps", "unsupported", "check_supported", "require_supported"]
+__all__ = ["EngineError", "max_mujoco_steps", "unsupported", "require_supported"]
 
 
 class EngineError(RuntimeError):
@@ -24,15 +24,6 @@ def max_mujoco_steps() -> float:
     from spa_mj.scenario import LIMITS
 
     return float(LIMITS["mujoco_steps"])
-
-
-def _whole(a: float, b: float) -> int | None:
-    """``a / b`` when it is a whole number >= 1 (to 1e-9 relative), else None."""
-    q = a / b
-    if not math.isfinite(q):
-        return None
-    n = round(q)
-    return n if n >= 1 and abs(n * b - a) <= 1e-9 * max(abs(a), b) else None
 
 
 def unsupported(plant, sim, engine: str | None = None) -> str | None:
@@ -61,15 +52,15 @@ def unsupported(plant, sim, engine: str | None = None) -> str | None:
         return None
     if engine == "mujoco":
         h = float(sim.timestep)
-        if _whole(sim.record_dt, h) is None:
+        if whole_multiple(sim.record_dt, h) is None:
             return f"sim.timestep = {h:g} must divide sim.record_dt = {sim.record_dt:g} into whole steps (mujoco engine)"
-        steps = _whole(sim.t_final, h)
+        steps = whole_multiple(sim.t_final, h)
         if steps is None:
             return f"sim.timestep = {h:g} must divide sim.t_final = {sim.t_final:g} into whole steps (mujoco engine)"
         if steps > max_mujoco_steps():
             return (f"sim.t_final / sim.timestep = {steps:.3g} MuJoCo steps exceeds the limit of "
                     f"{max_mujoco_steps():.3g} (mujoco engine)")
-        if sim.control_mode == "sampled" and _whole(sim.control_period, h) is None:
+        if sim.control_mode == "sampled" and whole_multiple(sim.control_period, h) is None:
             return (f"sim.control_period = {sim.control_period:g} must be a whole number of "
                     f"sim.timestep = {h:g} (mujoco engine)")
         return None
@@ -82,22 +73,8 @@ def _refuse(problem: str, where: str | None) -> None:
     raise ScenarioError(f"{where}: {problem}" if where else problem)
 
 
-def check_supported(scenario) -> None:
-    """Refuse a valid scenario its engine cannot run, before anything runs.
-
-    Raises
-    ------
-    ScenarioError
-        One line naming the key (see :func:`unsupported`), prefixed by the
-        scenario's source.
-    """
-    problem = unsupported(scenario.plant.model, scenario.sim)
-    if problem is not None:
-        _refuse(problem, getattr(scenario, "source", None))
-
-
 def require_supported(assembly, engine: str | None = None) -> None:
-    """:func:`check_supported` on what an assembly will run (``assembly.plant``, ``assembly.sim``).
+    """Refuse what an assembly's engine cannot run (``assembly.plant``, ``assembly.sim``), in one line.
 
     ``engine`` is the engine that will run it (default ``assembly.sim.engine``):
     each engine's own ``simulate`` asks about itself.

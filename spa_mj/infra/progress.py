@@ -5,7 +5,7 @@ Used by ``spa-mj sweep``, ``reproduce``, ``margin`` and ``tune``
 
     with Progress(len(jobs), "sweep") as bar:
         for row in rows:
-            bar.update(row["status"])        # "ok", "diverged", "failed" or "resumed"
+            bar.update(row["status"])        # a run's status, or "resumed"
 
 On a terminal the bar shows points done out of the total, the counts of each
 status, the rate (points per second) and the estimated time left. When the
@@ -22,10 +22,8 @@ import time
 
 __all__ = ["Progress", "STATUSES"]
 
-STATUSES = ("ok", "diverged", "failed", "resumed")
-"""The statuses :meth:`Progress.update` counts (a lost-track run counts as diverged)."""
-
-_ALIASES = {"lost_track": "diverged"}
+STATUSES = ("ok", "lost_track", "diverged", "unresolved", "failed", "resumed")
+"""The statuses :meth:`Progress.update` counts: a run's (docs/results.md), or a point resumed from disk."""
 
 
 def _duration(seconds: float) -> str:
@@ -102,7 +100,6 @@ class Progress:
 
     def update(self, status: str, n: int = 1) -> None:
         """Count ``n`` points finished with ``status`` (one of :data:`STATUSES`)."""
-        status = _ALIASES.get(status, status)
         if status not in self.counts:
             raise ValueError(f"Progress status must be one of {', '.join(STATUSES)}, got {status!r}")
         if not isinstance(n, int) or isinstance(n, bool) or n < 0:

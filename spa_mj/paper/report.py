@@ -165,6 +165,11 @@ def report(rows: list[dict], engine: str, quick: bool, sigma: list[float]) -> st
     if div:
         lines += ["", "Diverged: " + "; ".join(
             f"{r['name']} at t = {fmt(r['diverged_at'])} s ({r['diverged_reason']})" for r in div) + "."]
+    for status, label in (("lost_track", "Lost track"), ("unresolved", "Unresolved (no verdict: the numerics "
+                                                                       "could not be trusted)")):
+        bad = [r for r in rows if r.get("status") == status]
+        if bad:
+            lines += ["", f"{label}: " + "; ".join(f"{r['name']}: {r.get('status_reason')}" for r in bad) + "."]
     lines += ["", "## Claims", "", "| the paper says | preset | measured | runs | command |", "|---|---|---|---|---|"]
     for c in claims({r["name"]: r for r in rows}, engine, quick):
         lines.append(f"| {c['claim']} | {c['preset']} | {c['measured']} | {', '.join(c['runs']) or '—'} | "

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from spa_mj.run.assemble import assemble
-from spa_mj.engines import check_supported, simulate
 from spa_mj.infra.progress import Progress
-from spa_mj.run.results import atomic_folder, write_results
+from spa_mj.run.pipeline import run_into, validate
+from spa_mj.run.results import atomic_folder
 from spa_mj.paper.report import HH_OFF, claims, command, fmt, report
 from spa_mj.scenario import load_scenario
 
@@ -200,19 +200,18 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
     study = []
     for run in RUNS:
         sc = load_scenario(None, _overrides(run, engine, quick, sigma)).replace(source=f"reproduce:{run.name}")
-        check_supported(sc)
-        study.append((run, sc, assemble(sc)))
+        study.append((run, sc, validate(sc)))
     rows, records = [], {}
     with atomic_folder(out, "reproduce") as tmp, Progress(len(study), "reproduce", quiet=quiet) as bar:
         for run, sc, assembly in study:
-            rec = simulate(assembly)
-            doc = write_results(rec, sc, tmp / run.name, plots=plots)
+            result = run_into(sc, tmp / run.name, plots=plots, assembly=assembly)
+            rec, doc = result.record, result.metrics
             row = dict(name=run.name, role=run.role, eps=run.eps, gamma=run.gamma, eta=run.eta,
                        preset=run.preset, **_network(rec, sc.sim.t_steady), **doc)
             rows.append(row)
             records[run.name] = rec
-            bar.update("diverged" if rec.diverged else "ok")
-            status = f"DIVERGED at t = {fmt(rec.diverged_at)} s" if rec.diverged else "ok"
+            bar.update(result.status)
+            status = result.status_line or "ok"
             if not quiet:
                 progress(f"{run.name:16s} rms e = {fmt(doc['rms_error_ss'])} rad  max|u| = "
                          f"{fmt(doc['max_abs_u'])} N m  ({rec.wall_time_s:.1f} s, {status})")

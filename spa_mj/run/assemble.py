@@ -14,7 +14,7 @@ import numpy as np
 
 from spa_mj.controllers import CONTROLLERS, Controller
 from spa_mj.model.plant import Plant
-from spa_mj.scenario import Scenario, SimConfig
+from spa_mj.scenario import Scenario, SimConfig, tracking_bound
 from spa_mj.model.sensors import Sensor, make_sensor
 from spa_mj.model.signals import DISTURBANCES, Disturbance, SineReference
 
@@ -41,6 +41,9 @@ class Assembly:
         What the controller measures (``[sensor]``; an ideal one by default):
         the engines evaluate ``controller`` on ``sensor``'s measurement of the
         true state (docs/drive.md).
+    max_tracking_error : float
+        The resolved ``sim.max_tracking_error``, rad (0: not checked;
+        :func:`spa_mj.scenario.tracking_bound`).
     """
 
     scenario: Scenario
@@ -51,6 +54,7 @@ class Assembly:
     controller: Controller
     x0: np.ndarray
     sensor: Sensor = Sensor()
+    max_tracking_error: float = 0.0
 
 
 def make_reference(sc: Scenario) -> SineReference:
@@ -99,4 +103,5 @@ def assemble(sc: Scenario) -> Assembly:
         controller=make_controller(sc, ref),
         x0=np.asarray(sc.sim.x0, dtype=float),
         sensor=make_sensor(sc.sensor, sc.sim),
+        max_tracking_error=tracking_bound(sc),
     )

@@ -80,7 +80,8 @@ def metrics_document(record, scenario, extra_metrics: dict | None = None) -> dic
     return doc
 
 
-def write_results(record, scenario, folder: str | Path, plots: bool = True, extra_metrics: dict | None = None) -> dict:
+def write_results(record, scenario, folder: str | Path, plots: bool = True, extra_metrics: dict | None = None,
+                  doc: dict | None = None) -> dict:
     """Write one run's results INTO ``folder`` (created if missing; normally the
     folder an :class:`atomic_folder` yields).
 
@@ -89,6 +90,9 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     controller measured), ``scenario.toml``; ``model.xml``
     for MuJoCo runs; ``MUJOCO_LOG.TXT`` when MuJoCo wrote warnings; the
     figures unless ``plots`` is False.
+
+    ``doc``, when given, is the metrics document already made of this record
+    (:func:`spa_mj.run.pipeline.evaluate`); ``extra_metrics`` is then unused.
 
     Returns
     -------
@@ -99,7 +103,8 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
 
     folder = Path(folder)
     folder.mkdir(exist_ok=True)
-    doc = metrics_document(record, scenario, extra_metrics)
+    if doc is None:
+        doc = metrics_document(record, scenario, extra_metrics)
     (folder / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     with open(folder / "trajectory.npz", "wb") as fh:
         np.savez(fh, t=record.t, x=record.x, xd=record.xd, u=record.u, s=record.s,

@@ -32,6 +32,8 @@ import dataclasses
 
 import numpy as np
 
+from spa_mj.run import outputs
+
 __all__ = ["TOLERANCE", "RTOL_FLOOR", "STEADY_METRICS", "run", "refine", "refinement_problem", "compare",
            "warning_line"]
 
@@ -42,7 +44,7 @@ TOLERANCE = 0.01
 RTOL_FLOOR = 100 * float(np.finfo(float).eps)
 
 #: The metrics compared, in this order (``final_adaptive`` only with adaptive state).
-STEADY_METRICS = ("rms_error_ss", "max_error_ss", "final_adaptive")
+STEADY_METRICS = outputs.STEADY_METRICS
 
 
 def refine(sim) -> tuple[object, dict]:
@@ -162,21 +164,11 @@ def run(assembly) -> tuple[object, dict]:
         "refined": {...}, "refined_wall_time_s": float[, "reason": str]}}``
         (see :func:`compare` and :func:`refine`).
 
-    Raises
-    ------
-    ScenarioError
-        The scenario cannot run, or its refined run cannot
-        (:func:`refinement_problem`), checked before anything runs.
+    Whether the scenario and its refined run can run is checked before, by
+    :func:`spa_mj.run.pipeline.validate` (:func:`refinement_problem`).
     """
-    from spa_mj.engines import require_supported, simulate
+    from spa_mj.engines import simulate
 
-    require_supported(assembly)
-    problem = refinement_problem(assembly.plant, assembly.sim)
-    if problem is not None:
-        from spa_mj.infra.errors import ScenarioError
-
-        where = getattr(assembly.scenario, "source", None)
-        raise ScenarioError(f"{where}: {problem}" if where else problem)
     record = simulate(assembly)
     if not assembly.sim.step_check:
         return record, {}

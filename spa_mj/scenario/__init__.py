@@ -14,7 +14,15 @@ from spa_mj.infra.errors import ScenarioError
 from spa_mj.model.signals import DISTURBANCES, DisturbanceConfig
 from spa_mj.scenario.limits import LIMIT_DOCS, LIMITS
 from spa_mj.scenario.load import apply_overrides, check_scenario, load_scenario, parse_override, scenario_from_dict
-from spa_mj.scenario.sections import PARAM_NAMES, SECTIONS, PlantConfig, ReferenceConfig, Scenario, SimConfig
+from spa_mj.scenario.sections import (
+    PARAM_NAMES,
+    SECTIONS,
+    PlantConfig,
+    ReferenceConfig,
+    Scenario,
+    SimConfig,
+    tracking_bound,
+)
 from spa_mj.scenario.write import to_toml
 
 __all__ = [
@@ -23,6 +31,7 @@ __all__ = [
     "PlantConfig",
     "ReferenceConfig",
     "SimConfig",
+    "tracking_bound",
     "ControllerConfig",
     "RBFConfig",
     "DisturbanceConfig",

@@ -21,7 +21,7 @@ from spa_mj.infra.registry import UnknownKind
 from spa_mj.infra.schema import is_subsection, keys_of
 from spa_mj.model.surface import routh_hurwitz
 from spa_mj.infra.tomlfile import MAX_DEPTH, depth, read_toml
-from spa_mj.scenario.limits import LIMITS
+from spa_mj.scenario.limits import LIMITS, whole_multiple
 from spa_mj.scenario.sections import PARAM_NAMES, SECTIONS, Scenario
 
 __all__ = [
@@ -259,26 +259,20 @@ def scenario_from_dict(
 # ------------------------------------------------------------ rules and limits
 
 
-def _is_multiple(a: float, b: float) -> bool:
-    """True when ``a`` is an integer multiple of ``b`` to 1e-9 relative."""
-    n = round(a / b)
-    return n >= 1 and abs(n * b - a) <= 1e-9 * max(abs(a), b)
-
-
 def _limit(where: str, key: str, key_value: float, what: str, value: float, limit: str) -> None:
     if not value <= LIMITS[limit]:
         raise ScenarioError(
             f"{where}: {key} = {key_value:g} asks for {value:.3g} {what}, over the limit of "
-            f"{LIMITS[limit]:g} ({limit}, docs/scenario.md)"
+            f"{LIMITS[limit]:g} ({limit}; spa-mj keys --limits lists them)"
         )
 
 
 def check_scenario(sc: Scenario, where: str = "<scenario>", origins: dict[str, str] | None = None) -> None:
     """The rules between keys, the work limits, and a trial build of the controller.
 
-    Engine capabilities (friction or sampled control on the analytic engine,
-    MuJoCo step divisibility) are not checked here but by
-    ``spa_mj.engines.check_supported``.
+    What an engine can run (friction or sampled control on the analytic
+    engine, MuJoCo step divisibility and the MuJoCo step limit) is not checked
+    here but after assembly, by :func:`spa_mj.run.pipeline.validate`.
 
     Parameters
     ----------
@@ -310,15 +304,12 @@ def check_scenario(sc: Scenario, where: str = "<scenario>", origins: dict[str, s
                             f"sim.t_final = {s.t_final:g} into whole steps")
     _limit(at("sim.record_dt", "sim.t_final"), "sim.record_dt", s.record_dt,
            f"record points over sim.t_final = {s.t_final:g} s", s.t_final / s.record_dt, "record_points")
-    if not _is_multiple(s.t_final, s.record_dt):
+    if whole_multiple(s.t_final, s.record_dt) is None:
         raise ScenarioError(f"{at('sim.record_dt', 'sim.t_final')}: sim.record_dt = {s.record_dt:g} must divide "
                             f"sim.t_final = {s.t_final:g} into whole steps")
     if s.t_steady >= s.t_final:
         raise ScenarioError(f"{at('sim.t_steady', 'sim.t_final')}: sim.t_steady = {s.t_steady:g} must be < sim.t_final = {s.t_final:g}")
     over = f"over sim.t_final = {s.t_final:g} s"
-    if s.engine == "mujoco":
-        _limit(at("sim.timestep", "sim.t_final", "sim.engine"), "sim.timestep", s.timestep,
-               f"MuJoCo steps {over}", s.t_final / s.timestep, "mujoco_steps")
     problem = sc.sensor.problem(s)
     if problem is not None:
         raise ScenarioError(f"{at('sensor.delay', 'sensor.velocity', 'sensor.noise_std', 'sim.control_mode')}: {problem}")

@@ -16,7 +16,7 @@ from typing import Any
 
 from spa_mj.controllers import CONTROLLERS, ControllerConfig
 from spa_mj.model.plant import PAPER, CMDParams, Plant
-from spa_mj.infra.schema import Boolean, Choice, ListOf, Real, Section, key, to_plain
+from spa_mj.infra.schema import Boolean, Choice, Either, Integer, ListOf, Real, Section, key, to_plain
 from spa_mj.model.sensors import SensorConfig
 from spa_mj.model.signals import AMPLITUDE_BOUND, DISTURBANCES, FREQUENCY_BOUND, DisturbanceConfig, SineReference
 from spa_mj.scenario.limits import LIMITS
@@ -26,6 +26,7 @@ __all__ = [
     "PlantConfig",
     "ReferenceConfig",
     "SimConfig",
+    "tracking_bound",
     "Scenario",
     "SECTIONS",
     "PARAM_BOUNDS",
@@ -126,16 +127,37 @@ class SimConfig(Section):
         doc='MuJoCo: "native" (compiled numba callbacks; falls back to "python" with the reason recorded when '
             'a controller or disturbance has no compiled kernel) or "python" (the readable reference path)',
     )
-    max_tracking_error: float = key(
-        0.0, Real(0.0, 1e9), unit="rad",
-        doc="a run whose |e| exceeds this at a grid time t >= t_steady is flagged lost_track (exit 1, "
-            "a diverged point in studies; the run goes on to t_final). 0: not checked",
+    max_tracking_error: str | float = key(
+        "auto", Either((str, Choice("auto")), ((int, float), Real(0.0, 1e9)), expected="'auto' or a number >= 0"),
+        unit="rad",
+        doc="a run whose |e| exceeds this at a grid time t >= t_steady ends lost_track (exit 1; the run goes on "
+            "to t_final). \"auto\": |reference.amplitude| (an error as large as the reference itself tracks no "
+            "better than standing still), or |x0[0]| for a zero reference; 0: not checked",
     )
+    refine: str = key(
+        "auto", Choice("auto", "off"),
+        doc='MuJoCo: "auto" reruns at timestep/2, /4, ... when the numerical sentinel trips, the run ends '
+            'lost_track or diverged, or a step check disagrees, until two successive steps agree '
+            '(docs/engines.md); "off" reports the run as it is (unresolved when the sentinel tripped)',
+    )
+    max_refinements: int = key(3, Integer(0, 8), doc="most halvings of sim.timestep by sim.refine = \"auto\"")
     step_check: bool = key(
         False, Boolean(),
         doc="rerun at half the MuJoCo timestep (analytic: rtol and atol / 100) and report the relative change "
             "of the steady metrics as step_check in metrics.json",
     )
+
+
+def tracking_bound(sc) -> float:
+    """The ``sim.max_tracking_error`` a run is held to, rad (0: not checked).
+
+    A number is taken as given; ``"auto"`` is ``|reference.amplitude|``, or
+    ``|x0[0]|`` when the reference is zero (then 0 when both are zero).
+    """
+    v = sc.sim.max_tracking_error
+    if v != "auto":
+        return float(v)
+    return abs(float(sc.reference.amplitude)) or abs(float(sc.sim.x0[0]))
 
 
 def _table(cls: type, doc: str):

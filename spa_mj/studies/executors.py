@@ -61,16 +61,15 @@ from pathlib import Path, PurePosixPath
 
 from spa_mj.infra.errors import ScenarioError
 from spa_mj.infra.folders import atomic_folder
+from spa_mj.run.outputs import COLUMNS, OPTIONAL_COLUMNS
 
 __all__ = ["EXECUTORS", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "ExecutorError", "execute", "open_dask",
            "check_scheduler", "one_blas_thread"]
 
 EXECUTORS = ("process", "threads", "batch", "serial", "dask")
-METRIC_COLUMNS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy", "diverged",
-                  "diverged_at", "wall_time_s")
-"""The metrics.json entries every summary row of a run point carries."""
-OPTIONAL_COLUMNS = ("lost_track", "lost_track_at", "saturated_fraction")
-"""metrics.json entries copied into the row when the run's metrics hold them."""
+METRIC_COLUMNS = tuple(n for n in COLUMNS if n != "status")
+"""The metrics.json entries every summary row of a run point carries (beside ``status``;
+:data:`spa_mj.run.outputs.COLUMNS`)."""
 
 _RUN_LOCK = threading.Lock()
 """Held by a dask task around its run: one run at a time per worker process."""
@@ -109,8 +108,7 @@ def _row(job, doc: dict | None = None, error: str | None = None) -> dict:
     if doc is None:
         row.update(status="failed", error=error or "unknown error")
         return row
-    lost = bool(doc.get("lost_track"))
-    row.update(status="diverged" if doc["diverged"] or lost else "ok", **{k: doc[k] for k in METRIC_COLUMNS},
+    row.update(status=doc["status"], **{k: doc[k] for k in METRIC_COLUMNS},
                **{k: doc[k] for k in OPTIONAL_COLUMNS if k in doc})
     return row
 
@@ -129,14 +127,11 @@ def one_blas_thread():
 
 
 def _run_into(scenario, folder: Path, plots: bool) -> dict:
-    """Run ``scenario`` (with its step check) and write its results INTO ``folder``."""
-    from spa_mj.run.assemble import assemble
-    from spa_mj.run.results import write_results
-    from spa_mj.run.stepcheck import run
+    """Run ``scenario`` through the pipeline and write its results INTO ``folder``; its metrics."""
+    from spa_mj.run.pipeline import run_into
 
     with one_blas_thread():
-        rec, extra = run(assemble(scenario))
-    return write_results(rec, scenario, folder, plots=plots, extra_metrics=extra)
+        return run_into(scenario, folder, plots=plots).metrics
 
 
 def _run_one(job) -> dict:
@@ -219,21 +214,26 @@ def _threaded(jobs: list, workers: int, driver: str = "threads"):
     """MuJoCo jobs on ``workers`` threads of this process; each point written as its run ends."""
     if not jobs:
         return
-    from spa_mj.run.assemble import assemble
     from spa_mj.engines.mujoco.batch import iter_batch
-    from spa_mj.run.results import write_results
+    from spa_mj.run.pipeline import validate
 
     with one_blas_thread():
-        yield from _threaded_rows(jobs, iter_batch([assemble(job[2]) for job in jobs], workers, driver), write_results)
+        assemblies = [validate(job[2]) for job in jobs]
+        yield from _threaded_rows(jobs, assemblies, iter_batch(assemblies, workers, driver))
 
 
-def _threaded_rows(jobs, batch, write_results):
+def _threaded_rows(jobs, assemblies, batch):
+    """The rows of a batch's runs: each run's verdict (and any refinement, here) and its folder."""
+    from spa_mj.run.pipeline import evaluate
+    from spa_mj.run.results import write_results
+
     for i, rec, exc in batch:
         job = jobs[i]
         if exc is None:
             try:
+                rec, doc = evaluate(assemblies[i], rec)
                 with atomic_folder(job[3], "run") as tmp:
-                    doc = write_results(rec, job[2], tmp, plots=job[4])
+                    write_results(rec, job[2], tmp, plots=job[4], doc=doc)
             except Exception as e:  # one bad point must not abort the study
                 exc = e
         yield _row(job, error=_error_text(exc)) if exc is not None else _row(job, doc)

@@ -54,12 +54,12 @@ from __future__ import annotations
 import math
 
 from spa_mj.infra.errors import ScenarioError
+from spa_mj.run.outputs import BOUND_METRICS
 
 __all__ = ["METRICS", "DEFAULT_COARSE", "TOL_FRACTION", "search", "passes", "bisection_steps", "MarginProblem"]
 
-METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "peak_abs_u", "control_energy",
-           "saturated_fraction")
-"""Scalar metrics of metrics.json a margin can bound (docs/equations.md §8; all >= 0)."""
+METRICS = BOUND_METRICS
+"""Scalar metrics of metrics.json a margin can bound (:data:`spa_mj.run.outputs.BOUND_METRICS`; all >= 0)."""
 
 DEFAULT_COARSE = 7
 """Values on the coarse grid (LO and HI included)."""
@@ -78,8 +78,14 @@ class MarginProblem(ScenarioError):
 # ------------------------------------------------------------- the search
 
 
-def passes(ev: dict, limit: float) -> bool:
-    """An evaluation passes: status ``ok`` and a finite metric ``<= limit``."""
+def passes(ev: dict, limit: float) -> bool | None:
+    """An evaluation passes: status ``ok`` and a finite metric ``<= limit``; None when ``unresolved``.
+
+    An unresolved evaluation (its numerics could not be trusted) neither
+    passes nor fails: the search leaves it out of the bracket.
+    """
+    if ev.get("status") == "unresolved":
+        return None
     m = ev.get("metric")
     return ev.get("status") == "ok" and m is not None and math.isfinite(m) and m <= limit
 
@@ -104,8 +110,8 @@ def search(evaluate, lo: float, hi: float, limit: float, tol: float, coarse: int
     Parameters
     ----------
     evaluate : callable
-        ``evaluate(value, stage) -> dict`` with at least ``status`` ("ok",
-        "diverged", "failed" or "invalid") and ``metric`` (float or None).
+        ``evaluate(value, stage) -> dict`` with at least ``status`` (a run's
+        status, or "invalid") and ``metric`` (float or None).
     lo, hi : float
         The range, ``lo < hi`` (key units).
     limit : float
@@ -127,7 +133,10 @@ def search(evaluate, lo: float, hi: float, limit: float, tol: float, coarse: int
         non-decreasing over the passing-or-ok coarse values), ``margin``,
         ``bracket`` (``[a, b]`` or None), ``all_pass``, ``first_failure``,
         ``evaluations`` (every evaluation in order, each with ``value``,
-        ``stage``, ``pass``).
+        ``stage``, ``pass``: True, False, or None for an unresolved one),
+        ``unresolved`` (the values whose numerics could not be trusted: they
+        neither pass nor fail, and the bracket is formed without them) and
+        ``stopped`` (why the search ended early, or None).
     """
     if direction == "down":
         def mirror(v):
@@ -150,21 +159,31 @@ def search(evaluate, lo: float, hi: float, limit: float, tol: float, coarse: int
     evals = []
     for v, ev in zip(values, evs, strict=True):
         evals.append({"value": v, "stage": "coarse", **ev, "pass": passes(ev, limit)})
-    pattern = [e["pass"] for e in evals]
+    resolved = [e for e in evals if e["pass"] is not None]  # unresolved values: neither pass nor fail
+    values_r = [e["value"] for e in resolved]
+    pattern = [e["pass"] for e in resolved]
     k = sum(1 for _ in _prefix(pattern))
     monotone = not any(pattern[k:])
     oks = [e["metric"] for e in evals if e["status"] == "ok" and e["metric"] is not None]
     metric_monotone = all(b >= a for a, b in zip(oks, oks[1:], strict=False))
-    fails = [e["value"] for e in evals if not e["pass"]]
+    fails = [e["value"] for e in resolved if not e["pass"]]
     out = {"coarse": values, "monotone": monotone, "metric_monotone": metric_monotone,
-           "first_failure": fails[0] if fails else None, "all_pass": all(pattern), "bracket": None}
-    if not pattern[0]:
+           "first_failure": fails[0] if fails else None, "all_pass": bool(pattern) and all(pattern),
+           "bracket": None, "unresolved": [e["value"] for e in evals if e["pass"] is None], "stopped": None}
+    if not pattern or not pattern[0]:
         out["margin"] = None
+        if not pattern:
+            out["stopped"] = "every coarse value is unresolved"
+        elif values_r[0] != values[0]:
+            out["stopped"] = f"the first resolved coarse value, {values_r[0]:g}, fails"
     elif pattern[-1]:
-        out["margin"] = hi
+        out["margin"] = values_r[-1]
+        if values_r[-1] != hi:
+            out["all_pass"] = False
+            out["stopped"] = f"the coarse values above {values_r[-1]:g} are unresolved"
     else:
         last = max(i for i, p in enumerate(pattern) if p)
-        a, b = values[last], values[last + 1]
+        a, b = values_r[last], values_r[last + 1]
         while b - a > tol:
             m = _snap(0.5 * (a + b), snap, lo, hi)
             if m <= a or m >= b:  # the snap grid is exhausted
@@ -172,6 +191,10 @@ def search(evaluate, lo: float, hi: float, limit: float, tol: float, coarse: int
             ev = evaluate(m, "bisect")
             ok = passes(ev, limit)
             evals.append({"value": m, "stage": "bisect", **ev, "pass": ok})
+            if ok is None:
+                out["stopped"] = f"the bisection reached an unresolved value, {m:g}"
+                out["unresolved"].append(m)
+                break
             a, b = (m, b) if ok else (a, m)
         out["margin"], out["bracket"] = a, [a, b]
     out["evaluations"] = evals

@@ -80,7 +80,7 @@ def _lookup(sc, key: str):
 def _check_key(sc, key: str) -> float:
     value, found = _lookup(sc, key)
     if not found:
-        raise MarginProblem(f"--key: unknown key '{key[:80]}' for this scenario (docs/scenario.md lists the keys)")
+        raise MarginProblem(f"--key: unknown key '{key[:80]}' for this scenario (spa-mj keys lists the keys)")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise MarginProblem(f"--key {key}: not a real-valued key (its value is {str(value)[:40]!r})")
     if isinstance(value, int):
@@ -121,8 +121,7 @@ def add_arguments(p) -> None:
 
 def _options(args):
     """Every check of the options and the scenario, before anything runs."""
-    from spa_mj.run import stepcheck
-    from spa_mj.engines import check_supported
+    from spa_mj.run.pipeline import validate
     from spa_mj.scenario import load_scenario
 
     if args.metric not in METRICS:
@@ -168,22 +167,16 @@ def _options(args):
 
     def scenario_at(v: float):
         sc = load_scenario(args.scenario, [*overrides, (args.key, v)])
-        check_supported(sc)
-        problem = stepcheck.refinement_problem(sc.plant.model, sc.sim)
-        if problem is not None:
-            raise ScenarioError(problem)
+        validate(sc)
         return sc
-
-    from spa_mj.run.assemble import assemble
 
     for v in values:
         try:
-            assemble(scenario_at(v))
+            scenario_at(v)
         except ScenarioError as exc:
             raise MarginProblem(f"--range: {args.key} = {v:g}: {exc}") from None
     if relative:
-        check_supported(base)
-        assemble(base)
+        validate(base)
     return dict(lo=lo, hi=hi, limit=limit, relative=relative, coarse=coarse, workers=workers, tol=tol,
                 snap=snap, base=base, given=given, scenario_at=scenario_at)
 
@@ -217,7 +210,7 @@ class _Runner:
                 ev.update(status="failed", error=f"{self.metric} is not a finite number")
             else:
                 ev["metric"] = float(m)
-        self.progress.update("failed" if ev["status"] in ("failed", "invalid") else ev["status"])
+        self.progress.update("failed" if ev["status"] == "invalid" else ev["status"])
         self.cache[value] = ev
         return ev
 
@@ -260,7 +253,8 @@ def run(args) -> int:
     """``spa-mj margin``: validate, search, print; the exit status."""
     from spa_mj.infra.progress import Progress
     from spa_mj.run.results import study_folder
-    from spa_mj.studies.studyplots import METRIC_UNITS, key_unit
+    from spa_mj.run.outputs import unit
+    from spa_mj.studies.studyplots import key_unit
 
     o = _options(args)
     executor = args.executor or ("serial" if o["workers"] == 1 else "process")
@@ -287,13 +281,14 @@ def run(args) -> int:
         res = search(runner.one, o["lo"], o["hi"], limit, o["tol"], o["coarse"], o["snap"],
                      evaluate_many=lambda vs: runner.many(vs, o["workers"], executor), direction=args.direction)
         doc = {"key": args.key, "unit": key_unit(args.key), "metric": args.metric,
-               "metric_unit": METRIC_UNITS.get(args.metric, ""), "limit": limit,
+               "metric_unit": unit(args.metric), "limit": limit,
                "limit_spec": args.limit.strip(), "reference": reference, "range": [o["lo"], o["hi"]],
                "tolerance": o["tol"], "snap": o["snap"], "scenario": o["base"].source,
                "engine": o["base"].sim.engine, "controller": o["base"].controller.kind, "direction": args.direction,
                "margin": res["margin"], "all_pass": res["all_pass"], "monotone": res["monotone"],
                "metric_monotone": res["metric_monotone"], "first_failure": res["first_failure"],
-               "bracket": res["bracket"], "coarse": res["coarse"], "evaluations": res["evaluations"],
+               "bracket": res["bracket"], "coarse": res["coarse"], "unresolved": res["unresolved"],
+               "stopped": res["stopped"], "evaluations": res["evaluations"],
                "wall_time_s": time.monotonic() - t0}
         if not args.out:
             for ev in doc["evaluations"]:
@@ -326,15 +321,22 @@ def _report(doc: dict, out) -> None:
     start, end = (doc["range"][1], doc["range"][0]) if down else (doc["range"][0], doc["range"][1])
     _say(f"search     {'smallest' if down else 'largest'} {doc['key']} in [{doc['range'][0]:g}, {doc['range'][1]:g}]{u} with "
          f"{doc['metric']} <= {lim}, tolerance {doc['tolerance']:.3g}{u}")
-    _say(f"{'value':>14}  {'stage':<7} {'status':<9} {doc['metric']:>14}  pass")
+    _say(f"{'value':>14}  {'stage':<7} {'status':<10} {doc['metric']:>14}  pass")
     for e in doc["evaluations"]:
         m = "n/a" if e["metric"] is None else f"{e['metric']:.6g}"
-        _say(f"{e['value']:>14.6g}  {e['stage']:<7} {e['status']:<9} {m:>14}  {'yes' if e['pass'] else 'no'}")
+        verdict = "unresolved" if e["pass"] is None else ("yes" if e["pass"] else "no")
+        _say(f"{e['value']:>14.6g}  {e['stage']:<7} {e['status']:<10} {m:>14}  {verdict}")
+    if doc.get("unresolved"):
+        _say(f"UNRESOLVED {len(doc['unresolved'])} value(s), neither passing nor failing (their numerics could "
+             f"not be trusted): {', '.join(f'{v:g}' for v in doc['unresolved'])}{u}")
+    if doc.get("stopped"):
+        _say(f"stopped    {doc['stopped']}")
     if not doc["monotone"]:
         _say(f"NOT MONOTONE on the coarse grid: a value fails at {doc['first_failure']:g}{u} before a passing one; "
              "the bisection brackets the last passing coarse value")
     if doc["margin"] is None:
-        _say(f"margin     none: {doc['key']} = {start:g}{u} already fails")
+        _say(f"margin     none: {doc['key']} = {start:g}{u} already fails" if not doc.get("stopped")
+             else "margin     none (see stopped)")
     elif doc["all_pass"]:
         _say(f"margin     {'<=' if down else '>='} {doc['margin']:g}{u} (every coarse value passes)")
     elif doc["bracket"] is None:

@@ -15,10 +15,13 @@ metric over the points whose status is ``"ok"``:
   ``k`` largest: 20 values give the single largest, 40 values the mean of the
   two largest, 30 values (1.5) the mean of the two largest.
 
-A diverged, lost-track or failed point has no metric values in these
-summaries (its numbers, where it has any, describe a run that did not track);
-it counts in ``divergence_rate`` or ``failure_rate``, the fractions of all
-points of the study.
+Only ``ok`` points enter these summaries. A lost-track, diverged,
+unresolved or failed point has no metric values there (its numbers, where it
+has any, describe a run that did not track, or one whose numerics could not
+be trusted); it counts in its status's rate, a fraction of all points of the
+study. ``divergence_rate`` (lost_track and diverged: the controller lost the
+loop) and ``failure_rate`` (the run raised) never count an ``unresolved``
+point: the numerics are not blamed on the controller.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import json
 import math
 
 import numpy as np
+
+from spa_mj.run.outputs import STATUSES
 
 __all__ = ["cvar", "tail_size", "metric_stats", "study_stats", "value_label", "STAT_KEYS"]
 
@@ -101,16 +106,16 @@ def value_label(v) -> str:
     return json.dumps(v, sort_keys=True, allow_nan=True)
 
 
-_COUNTS = ("points", "ok", "diverged", "failed", "failure_rate", "divergence_rate", "marginals")
+_COUNTS = ("points", *STATUSES, *(f"{s}_rate" for s in STATUSES), "failure_rate", "divergence_rate", "marginals")
 
 
 def _summary(rows: list[dict], metrics) -> dict:
     n = len(rows)
-    failed = sum(r.get("status") == "failed" for r in rows)
-    diverged = sum(r.get("status") == "diverged" for r in rows)
+    counts = {s: sum(r.get("status") == s for r in rows) for s in STATUSES}
     ok = [r for r in rows if r.get("status") == "ok"]
-    return {"points": n, "ok": len(ok), "diverged": diverged, "failed": failed,
-            "failure_rate": failed / n if n else None, "divergence_rate": diverged / n if n else None,
+    rate = (lambda k: k / n) if n else (lambda k: None)
+    return {"points": n, **counts, **{f"{s}_rate": rate(counts[s]) for s in STATUSES},
+            "failure_rate": rate(counts["failed"]), "divergence_rate": rate(counts["diverged"] + counts["lost_track"]),
             **{m: metric_stats(r.get(m) for r in ok) for m in metrics}}
 
 
@@ -120,8 +125,8 @@ def study_stats(rows: list[dict], metrics, keys=None) -> dict:
     Parameters
     ----------
     rows : list of dict
-        One row per point, each with ``status`` in {"ok", "diverged",
-        "failed"} and the metric columns.
+        One row per point, each with ``status`` (one of
+        :data:`spa_mj.run.outputs.STATUSES`) and the metric columns.
     metrics : sequence of str
         The metric columns to summarise.
     keys : sequence of str, optional
@@ -131,9 +136,13 @@ def study_stats(rows: list[dict], metrics, keys=None) -> dict:
     Returns
     -------
     dict
-        ``{metric: {n, mean, median, p95, max, cvar95}, ..., "points", "ok",
-        "diverged", "failed", "failure_rate", "divergence_rate"}`` (counts of
-        points, rates as fractions of all points), plus ``"marginals": {key:
+        ``{metric: {n, mean, median, p95, max, cvar95}, ..., "points"}``, the
+        count of points of each status (``"ok"``, ``"lost_track"``,
+        ``"diverged"``, ``"unresolved"``, ``"failed"``), ``"<status>_rate"``
+        for each (fractions of all points: they add up to 1),
+        ``"failure_rate"`` (= ``failed_rate``) and ``"divergence_rate"`` (the
+        controller lost: ``lost_track`` and ``diverged``; an unresolved point
+        counts in neither), plus ``"marginals": {key:
         {value_label: {...the same for the points with that value...}}}`` when
         ``keys`` is given (values in order of first appearance, labelled by
         :func:`value_label`), so ``marginals[key][value][metric]["mean"]``.

@@ -12,8 +12,9 @@ What a figure shows depends on the study's design:
 * a **random** study: a histogram of the metric and its scatter against each
   drawn key.
 
-A point whose run diverged (status ``"diverged"``, which includes a run that
-lost track) or failed (status ``"failed"``: it raised) has no metric. It is
+A point whose run diverged (status ``"diverged"``, drawn so for a run that
+lost track too), whose numerics are ``"unresolved"`` or which failed
+(``"failed"``: it raised) has no metric. It is
 never dropped silently: heatmap cells are hatched and read ``div`` or
 ``fail``; on line and scatter plots the point is drawn at the top edge of the
 axes as a red ``x`` (diverged) or a black square (failed). The title counts
@@ -34,24 +35,14 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["METRIC_UNITS", "key_unit", "build_study_figure", "write_study_figures"]
+from spa_mj.run.outputs import unit
 
-#: Units of the summary metrics (docs/equations.md §8).
-METRIC_UNITS = {
-    "rms_error_ss": "rad",
-    "max_error_ss": "rad",
-    "iae": "rad s",
-    "max_abs_u": "N m",
-    "peak_abs_u": "N m",
-    "control_energy": "N^2 m^2 s",
-    "wall_time_s": "s",
-    "diverged_at": "s",
-    "saturated_fraction": "1",
-    "lost_track_at": "s",
-}
+__all__ = ["key_unit", "build_study_figure", "write_study_figures"]
 
 _TMP = ".spa-mj-tmp-"  # spa_mj.infra.folders' temporary marker: a killed write is cleaned up as stale
-_DIV_COLOR, _FAIL_COLOR = "tab:red", "black"
+_DIV_COLOR, _FAIL_COLOR, _UNRES_COLOR = "tab:red", "black", "tab:orange"
+_BAD = ("diverged", "unresolved", "failed")  # the statuses drawn without a metric, in this order
+_COLORS = {"diverged": _DIV_COLOR, "unresolved": _UNRES_COLOR, "failed": _FAIL_COLOR}
 
 
 # ----------------------------------------------------------------- units
@@ -130,10 +121,11 @@ def _num(v) -> float | None:
 
 
 def _status(row: dict) -> str:
+    """The row's status as the figures mark it: ok, diverged (lost_track too), unresolved or failed."""
     s = row.get("status", "ok")
-    if s == "ok" and (row.get("diverged") is True or row.get("lost_track") is True):
+    if s == "lost_track" or (s == "ok" and row.get("diverged") is True):
         return "diverged"
-    return s if s in ("ok", "diverged", "failed") else "failed"
+    return s if s in ("ok", "diverged", "unresolved", "failed") else "failed"
 
 
 def _show(v) -> str:
@@ -166,10 +158,10 @@ def _log_scale(values) -> bool:
 
 
 def _counts(rows: list[dict]) -> str:
-    n = {"ok": 0, "diverged": 0, "failed": 0}
+    n = dict.fromkeys(("ok", *_BAD), 0)
     for r in rows:
         n[_status(r)] += 1
-    parts = [f"{n['ok']} ok"] + [f"{n[s]} {s}" for s in ("diverged", "failed") if n[s]]
+    parts = [f"{n['ok']} ok"] + [f"{n[s]} {s}" for s in _BAD if n[s]]
     return f"{len(rows)} points: " + ", ".join(parts)
 
 
@@ -183,6 +175,8 @@ def _cell_text(row: dict | None, metric: str) -> tuple[str, str]:
         return ("div" if at is None else f"div\nt={at:.3g} s"), st
     if st == "failed":
         return "fail", st
+    if st == "unresolved":
+        return "unres", st
     v = _num(row.get(metric))
     return ("n/a" if v is None else f"{v:.3g}"), ("ok" if v is not None else "missing")
 
@@ -205,6 +199,7 @@ def _mark_missing(ax, xs, statuses, xscale_log: bool) -> None:
     """Diverged / failed points at the top edge of the axes (x in data, y in axes units)."""
     trans = ax.get_xaxis_transform()
     for st, marker, color, label in (("diverged", "x", _DIV_COLOR, "diverged"),
+                                     ("unresolved", "D", _UNRES_COLOR, "unresolved"),
                                      ("failed", "s", _FAIL_COLOR, "failed")):
         sel = [x for x, s in zip(xs, statuses, strict=True) if s == st and x is not None]
         if sel:
@@ -221,7 +216,7 @@ def _mark_missing(ax, xs, statuses, xscale_log: bool) -> None:
 
 
 def _y_axis(ax, metric: str, ys: list[float]) -> None:
-    ax.set_ylabel(_label(metric, METRIC_UNITS.get(metric, "")))
+    ax.set_ylabel(_label(metric, unit(metric)))
     pos = [y for y in ys if y is not None]
     if pos and min(pos) > 0.0 and max(pos) / min(pos) > 100.0:
         ax.set_yscale("log")
@@ -297,13 +292,13 @@ def _heatmap_figure(plt, rows, keys, values, metric):
     fig, ax = plt.subplots(figsize=(min(w, 16.0), min(h, 14.0)))
     cmap = plt.get_cmap("viridis").with_extremes(bad="white")
     im = ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, norm=norm, origin="lower", aspect="auto")
-    fig.colorbar(im, ax=ax, label=_label(metric, METRIC_UNITS.get(metric, "")))
+    fig.colorbar(im, ax=ax, label=_label(metric, unit(metric)))
     small = len(v0) * len(v1) > 64
     for a in range(len(v0)):
         for b in range(len(v1)):
             text, st = _cell_text(cells.get((a, b)), metric)
-            if st in ("diverged", "failed"):
-                color = _DIV_COLOR if st == "diverged" else _FAIL_COLOR
+            if st in _BAD:
+                color = _COLORS[st]
                 ax.add_patch(plt.Rectangle((b - 0.5, a - 0.5), 1.0, 1.0, fill=False, hatch="xx",
                                            edgecolor=color, lw=0.0, zorder=2))
                 tc = color
@@ -316,7 +311,7 @@ def _heatmap_figure(plt, rows, keys, values, metric):
                 ax.text(b, a, text, ha="center", va="center", color=tc, zorder=3,
                         fontsize=6 if small else 8,
                         bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8)
-                        if st in ("diverged", "failed") else None)
+                        if st in _BAD else None)
     ax.set_xticks(range(len(v1)), [_show(v) for v in v1], fontsize=8,
                   rotation=0 if _numeric(v1) else 20)
     ax.set_yticks(range(len(v0)), [_show(v) for v in v0], fontsize=8)
@@ -369,7 +364,7 @@ def _random_figure(plt, rows, keys, metric):
     ys = [_num(r.get(metric)) if s == "ok" else None for r, s in zip(rows, st, strict=True)]
     ok = [y for y in ys if y is not None]
     ax = axes[0][0]
-    unit = METRIC_UNITS.get(metric, "")
+    munit = unit(metric)
     if ok:
         log = min(ok) > 0.0 and max(ok) / min(ok) > 100.0
         bins = (np.geomspace(min(ok), max(ok), 21) if log and max(ok) > min(ok)
@@ -377,9 +372,9 @@ def _random_figure(plt, rows, keys, metric):
         ax.hist(ok, bins=bins, color="tab:blue", alpha=0.8)
         if log:
             ax.set_xscale("log")
-    bad = [f"{sum(s == k for s in st)} {k}" for k in ("diverged", "failed") if any(s == k for s in st)]
+    bad = [f"{sum(s == k for s in st)} {k}" for k in _BAD if any(s == k for s in st)]
     ax.set_title("histogram" + (f" ({', '.join(bad)} not shown)" if bad else ""), fontsize=9)
-    ax.set_xlabel(_label(metric, unit))
+    ax.set_xlabel(_label(metric, munit))
     ax.set_ylabel("points")
     for i, key in enumerate(keys, start=1):
         ax = axes[i // cols][i % cols]
@@ -423,7 +418,7 @@ def build_study_figure(rows: list[dict], design: dict, metric: str = "rms_error_
     ----------
     rows : list of dict
         Summary rows (``summary.json``'s ``points``): the varied keys, ``status``
-        in {"ok", "diverged", "failed"}, the metrics, optionally ``index`` and
+        (ok, lost_track, diverged, unresolved, failed), the metrics, optionally ``index`` and
         ``diverged_at`` (s).
     design : dict
         ``{"kind": "grid", "keys": [...], "values": {key: [...]}}`` or

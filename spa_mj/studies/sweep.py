@@ -56,14 +56,14 @@ from spa_mj.studies.executors import METRIC_COLUMNS, ExecutorError, _execute, ex
 from spa_mj.infra.folders import read_manifest, study_folder, write_text_atomic
 from spa_mj.infra.progress import Progress
 from spa_mj.studies.stats import study_stats
+from spa_mj.run import outputs
 
 __all__ = ["MAX_POINTS", "MAX_SEED", "METRIC_COLUMNS", "STAT_METRICS", "load_sweep", "load_design", "run_sweep",
            "point_id", "execute"]
 
 _TOP = ("base", "set", "grid", "random")
-STAT_METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy")
-"""The metrics summarised under ``stats`` in ``summary.json`` (and ``saturated_fraction``
-when the runs' metrics hold it)."""
+STAT_METRICS = outputs.STAT_METRICS
+"""The metrics summarised under ``stats`` in ``summary.json``, each when the runs' metrics hold it."""
 
 
 def point_id(scenario) -> str:
@@ -98,8 +98,7 @@ def load_design(path: str | Path) -> tuple[list[tuple[dict, object]], dict]:
     """:func:`load_sweep`'s points and the design: ``{"kind": "grid", "keys": [...],
     "values": {key: [...]}}`` or ``{"kind": "random", "keys": [...], "n", "seed",
     "distributions": {key: {"dist": ..., ...}}}``."""
-    from spa_mj.run.assemble import assemble
-    from spa_mj.engines import check_supported
+    from spa_mj.run.pipeline import validate
     from spa_mj.scenario import scenario_from_dict
     from spa_mj.infra.tomlfile import read_toml
 
@@ -119,8 +118,7 @@ def load_design(path: str | Path) -> tuple[list[tuple[dict, object]], dict]:
         overrides = [*fixed.items(), *point.items()]  # parsed (key, value) pairs, applied in order
         try:
             sc = scenario_from_dict(base_raw, where, overrides)
-            check_supported(sc)
-            assemble(sc)
+            validate(sc)
         except ScenarioError as exc:
             raise ScenarioError(f"{p}: point {i} ({_brief(point)}): {exc}") from None
         out.append((point, sc.replace(source=f"{p}#{i}")))
@@ -281,7 +279,7 @@ def _write_summary(out: Path, rows: list[dict], design: dict) -> None:
     w.writeheader()
     w.writerows({k: _cell(v) for k, v in r.items()} for r in rows)
     keys = design["keys"] if design["kind"] == "grid" else None
-    metrics = STAT_METRICS + tuple(m for m in ("saturated_fraction",) if any(m in r for r in rows))
+    metrics = tuple(m for m in STAT_METRICS if m in METRIC_COLUMNS or any(m in r for r in rows))
     doc = {"points": rows, "stats": study_stats(rows, metrics, keys=keys)}
     write_text_atomic(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
     write_text_atomic(out / "summary.csv", buf.getvalue())

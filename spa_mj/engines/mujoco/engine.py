@@ -75,7 +75,7 @@ def simulate(assembly, callback_set=None, *, hold=None) -> Record:
     ScenarioError
         The timestep does not divide ``record_dt`` / ``t_final`` /
         ``control_period``, or too many steps
-        (:func:`spa_mj.engines.check_supported`).
+        (:func:`spa_mj.engines.support.unsupported`).
     CallbacksBusyError
         Another MuJoCo run is active in this process.
     EngineError

@@ -69,7 +69,7 @@ class RunState:
     tape : Tape
         The record grid to fill; its times must be whole multiples of
         ``m.opt.timestep`` (checked before the run by
-        :func:`spa_mj.engines.check_supported`).
+        :func:`spa_mj.engines.support.unsupported`).
     sampled : bool
         ``sim.control_mode == "sampled"``.
     cancel : threading.Event, optional

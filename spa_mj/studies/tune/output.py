@@ -36,7 +36,7 @@ def write_trials_csv(study, spec, folder: Path) -> Path:
     """``trials.csv``: one row per trial in number order.
 
     Columns: ``number``, ``state`` (Optuna's), ``value`` (the objective; ``inf``
-    for a failed trial), ``status`` (ok, diverged, failed), one column per
+    for a failed trial), ``status`` (the worst of its variants: ok, lost_track, diverged, unresolved, failed), one column per
     parameter (the scenario value), ``<metric>[v<i>]`` per variant, ``error``.
     """
     n_var = len(spec.variants)

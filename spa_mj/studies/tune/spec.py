@@ -36,11 +36,12 @@ from pathlib import Path
 
 from spa_mj.studies.design import MAX_SEED
 from spa_mj.infra.errors import ScenarioError
+from spa_mj.run.outputs import OBJECTIVE_METRICS
 
 __all__ = ["METRICS", "OVER", "MAX_CHOICES", "Param", "TuneSpec", "load_tuning"]
 
-METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy")
-"""Metrics an objective may name (docs/equations.md §8; all minimised)."""
+METRICS = OBJECTIVE_METRICS
+"""Metrics an objective may name (:data:`spa_mj.run.outputs.OBJECTIVE_METRICS`; all minimised)."""
 
 OVER = ("mean", "cvar95", "max")
 """How a metric is aggregated over the variants."""
@@ -188,11 +189,11 @@ class TuneSpec:
         ScenarioError
             The combination of values is refused (e.g. gains without a stabilizing LQR).
         """
-        from spa_mj.engines import check_supported
+        from spa_mj.run.pipeline import validate
         from spa_mj.scenario import scenario_from_dict
 
         sc = scenario_from_dict(self.base_raw, self.where, self.overrides(params, variant))
-        check_supported(sc)
+        validate(sc)
         return sc.replace(source=label)
 
     def identity(self) -> str:
@@ -308,7 +309,6 @@ def load_tuning(path: str | Path) -> TuneSpec:
     ScenarioError
         One line naming the file and the key.
     """
-    from spa_mj.run.assemble import assemble
     from spa_mj.studies.design import base_and_set, read_base
     from spa_mj.scenario import scenario_from_dict
     from spa_mj.infra.tomlfile import read_toml
@@ -358,7 +358,7 @@ def load_tuning(path: str | Path) -> TuneSpec:
                 raise ScenarioError(f"{p}: space.\"{q.name}\" = {json.dumps(v)[:40]}: {exc}") from None
     for i, variant in enumerate(variants):
         try:
-            assemble(spec.scenario({}, variant, "check"))
+            spec.scenario({}, variant, "check")
         except ScenarioError as exc:
             raise ScenarioError(f"{p}: variant {i}: {exc}") from None
     return spec

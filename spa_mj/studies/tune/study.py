@@ -29,7 +29,9 @@ from spa_mj.infra.errors import ScenarioError
 __all__ = ["STUDY_NAME", "open_study", "run_trials", "trial_seed"]
 
 STUDY_NAME = "spa-mj-tune"
-_STATUS_RANK = {"ok": 0, "diverged": 1, "failed": 2}
+_STATUS_RANK = {"ok": 0, "lost_track": 1, "diverged": 2, "unresolved": 3, "failed": 4}
+"""A trial takes the worst status of its variants; an ``unresolved`` one is told to Optuna as a failed
+trial (no objective value), never as +inf: the numerics are not the controller's fault."""
 
 
 def trial_seed(seed: int, n_before: int) -> int:
@@ -81,14 +83,8 @@ def _aggregate(values: list[float], over: str) -> float:
 
 
 def _why(row: dict, status: str) -> str:
-    """Why a run does not count: failed (its error), lost the reference or diverged (when)."""
-    if row.get("error"):
-        return str(row["error"])
-    if row.get("lost_track") and not row.get("diverged"):
-        at = row.get("lost_track_at")
-        return "lost track" + (f" at t = {at:.6g} s" if at is not None else "")
-    at = row.get("diverged_at")
-    return status + (f" at t = {at:.6g} s" if at is not None else "")
+    """Why a run does not count: its error, or its status line's reason."""
+    return str(row.get("error") or row.get("status_reason") or status)
 
 
 def _evaluate(spec, batch: list, runs: Path, workers: int, executor: str, scheduler, cache: dict) -> list[dict]:
@@ -117,7 +113,7 @@ def _evaluate(spec, batch: list, runs: Path, workers: int, executor: str, schedu
         cache[row["folder"].rsplit("/", 1)[-1]] = row
     for pid, users in wanted.items():
         row = cache[pid]
-        status = "diverged" if row.get("lost_track") else row["status"]
+        status = row["status"]
         for res, i in users:
             res["variant_status"][i] = status
             value = row.get(spec.metric)
@@ -130,14 +126,20 @@ def _evaluate(spec, batch: list, runs: Path, workers: int, executor: str, schedu
                 if res["error"] is None:
                     res["error"] = f"variant {i}: {_why(row, status_i)}"[:500]
     for res in results:
-        res["value"] = (_aggregate(res["values"], spec.over) if res["status"] == "ok" else math.inf)
+        res["value"] = (_aggregate(res["values"], spec.over) if res["status"] == "ok"
+                        else None if res["status"] == "unresolved" else math.inf)
     return results
 
 
 def _tell(study, trial, res: dict) -> None:
     for key in ("status", "values", "variant_status", "folders", "error"):
         trial.set_user_attr(key, res[key])
-    study.tell(trial, res["value"])
+    if res["value"] is None:  # unresolved: a failed trial in Optuna's sense
+        import optuna
+
+        study.tell(trial, state=optuna.trial.TrialState.FAIL)
+    else:
+        study.tell(trial, res["value"])
 
 
 def run_trials(spec, study, n_new: int, runs: Path, workers: int = 1, executor: str = "process", scheduler=None,
