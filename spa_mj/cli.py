@@ -114,6 +114,7 @@ def _parser() -> argparse.ArgumentParser:
 MODULE_COMMANDS = {
     "margin": ("spa_mj.studies.margin_command", "find the largest value of a key for which a metric stays within a limit"),
     "tune": ("spa_mj.studies.tune", "tune a controller's parameters with Optuna under one trial budget"),
+    "report": ("spa_mj.report", "write one self-contained HTML page (report.html) of a results folder"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit
@@ -161,6 +162,7 @@ def cmd_simulate(args) -> int:
     from spa_mj.engines import check_supported
     from spa_mj.infra.errors import ScenarioError
     from spa_mj.run.results import atomic_folder, write_results
+    from spa_mj.report import write_report
 
     sc = _load(args)
     check_supported(sc)
@@ -172,6 +174,8 @@ def cmd_simulate(args) -> int:
     with atomic_folder(out, "run") as folder:  # refuses a bad --out before the run
         record, extra = stepcheck.run(assembly)
         doc = write_results(record, sc, folder, plots=not args.no_plots, extra_metrics=extra)
+        if not args.no_plots:
+            write_report(folder, kind="run")  # report.html (listed in the manifest on commit)
     _say(f"scenario   {sc.source}")
     _say(f"engine     {record.engine}   controller {record.controller}   "
          f"t_final {sc.sim.t_final:g} s   wall {record.wall_time_s:.2f} s   steps {record.steps}")

@@ -123,8 +123,8 @@ def test_simulate_writes_a_complete_results_folder(tmp_path, capsys):
     assert rc == 0
     assert "rms e" in capsys.readouterr().out
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["adaptive.png", "control.png", "manifest.json", "metrics.json", "scenario.toml", "tracking.png",
-                     "trajectory.npz"]
+    assert names == ["adaptive.png", "control.png", "manifest.json", "metrics.json", "report.html", "scenario.toml",
+                     "tracking.png", "trajectory.npz"]
     manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
     assert manifest["kind"] == "run" and manifest["files"] == [n for n in names if n != "manifest.json"]
     doc = json.loads((out / "metrics.json").read_text(encoding="utf-8"))

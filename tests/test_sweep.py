@@ -346,7 +346,7 @@ def test_summary_holds_points_and_their_statistics(tmp_path):
     f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [7.0, 8.0, 9.0]\n"disturbance.kind" = ["none", "sine"]\n')
     rows = run_sweep(f, tmp_path / "out", executor="serial", **QUIET)
     doc = _json(tmp_path / "out" / "summary.json")
-    assert set(doc) == {"points", "stats"} and doc["points"] == rows
+    assert set(doc) == {"points", "stats", "design"} and doc["points"] == rows
     st = doc["stats"]
     rms = np.array([r["rms_error_ss"] for r in rows])
     assert (st["points"], st["ok"], st["failure_rate"], st["divergence_rate"]) == (6, 6, 0.0, 0.0)

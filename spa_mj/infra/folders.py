@@ -51,6 +51,7 @@ KINDS = ("run", "reproduce", "linearize")
 _LOCK, _TMP, _OLD = ".spa-mj-lock", ".spa-mj-tmp-", ".spa-mj-old-"
 _SWEEP_FILES = ("summary.json", "summary.csv")
 _STUDY_FIGURE = ("study_", ".png")  # study_<metric>.png, the study figures of ``sweep --plots``
+_REPORT = "report.html"  # spa_mj.report.REPORT: the report a study folder may hold (spa-mj report)
 _STUDY_FILES = {"sweep": _SWEEP_FILES}
 """Files a study folder of each kind may hold beside ``runs/`` (``tune`` registers its own)."""
 
@@ -476,7 +477,7 @@ class study_folder(_Claimed):
 def _study_files(t: Path, kind: str) -> list[str]:
     """The files of a study folder the tool wrote: its kind's files (the summaries)
     and the study figures ``study_<metric>.png``."""
-    out = [f for f in _STUDY_FILES[kind] if (t / f).is_file()]
+    out = [f for f in (*_STUDY_FILES[kind], _REPORT) if (t / f).is_file()]
     for entry in os.scandir(t):
         name = entry.name
         if name.startswith(_STUDY_FIGURE[0]) and name.endswith(_STUDY_FIGURE[1]) and entry.is_file(follow_symlinks=False):

@@ -26,6 +26,7 @@ from spa_mj.infra.progress import Progress
 from spa_mj.run.results import atomic_folder, write_results
 from spa_mj.paper.report import HH_OFF, claims, command, fmt, report
 from spa_mj.scenario import load_scenario
+from spa_mj.report import write_report
 
 __all__ = ["RUNS", "FIXED", "fixed_scale", "reproduce"]
 
@@ -223,6 +224,7 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
                    "claims": claims({r["name"]: r for r in rows}, engine, quick)}
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         (tmp / "report.md").write_text(report(rows, engine, quick, sigma), encoding="utf-8")
+        write_report(tmp, kind="reproduce")  # report.html (listed in the manifest on commit)
     return rows
 
 

@@ -56,6 +56,7 @@ from spa_mj.studies.executors import METRIC_COLUMNS, ExecutorError, _execute, ex
 from spa_mj.infra.folders import read_manifest, study_folder, write_text_atomic
 from spa_mj.infra.progress import Progress
 from spa_mj.studies.stats import study_stats
+from spa_mj.report import write_report
 
 __all__ = ["MAX_POINTS", "MAX_SEED", "METRIC_COLUMNS", "STAT_METRICS", "load_sweep", "load_design", "run_sweep",
            "point_id", "execute"]
@@ -232,6 +233,7 @@ def _run_points(study: Path, points, ids, design, workers, executor, scheduler, 
     _write_summary(study, ordered, design)
     if plots:
         _study_figures(study, ordered, design, say if not quiet else (lambda *_: None))
+        write_report(study, kind="sweep")  # report.html (listed in the manifest on exit)
     return ordered
 
 
@@ -282,6 +284,6 @@ def _write_summary(out: Path, rows: list[dict], design: dict) -> None:
     w.writerows({k: _cell(v) for k, v in r.items()} for r in rows)
     keys = design["keys"] if design["kind"] == "grid" else None
     metrics = STAT_METRICS + tuple(m for m in ("saturated_fraction",) if any(m in r for r in rows))
-    doc = {"points": rows, "stats": study_stats(rows, metrics, keys=keys)}
+    doc = {"points": rows, "stats": study_stats(rows, metrics, keys=keys), "design": design}
     write_text_atomic(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
     write_text_atomic(out / "summary.csv", buf.getvalue())
