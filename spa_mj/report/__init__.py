@@ -63,7 +63,7 @@ def _sections(kind: str, folder: Path, page_dir: Path):
     from .study import collection_sections, href
 
     if kind == "run":
-        from .run import run_sections
+        from .run_page import run_sections
 
         return run_sections(folder, href(folder, page_dir))
     if kind == "sweep":

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from .html import badge, cell, esc, figure, kv_table, png_uri, table, value
-from .run import read_json
+from .run_page import read_json
 from .study import href
 
 __all__ = ["margin_sections"]
@@ -70,5 +70,5 @@ def margin_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, str]]:
         cls.append(None if e.get("pass") else "bad")
     unit, munit = doc.get("unit", ""), doc.get("metric_unit", "")
     tbl = table(("#", f"{doc.get('key', 'value')} ({unit})", "stage", "status", f"{doc.get('metric', 'metric')} ({munit})",
-                 "pass", "diverged at (s)", "folder"), rows, sortable=True, row_class=cls, table_id="evaluations")
+                 "pass", "diverged at (s)", "folder"), rows, sortable=True, row_class=cls, table_id="evaluations-table")
     return [("result", "Result", facts), ("search", "Search, point by point", _figure(doc) + tbl)]

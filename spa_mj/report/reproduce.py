@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .figures import png_file_figure
 from .html import cell, esc, kv_table, table, value
-from .run import read_json
+from .run_page import read_json
 from .study import points_block
 
 __all__ = ["reproduce_sections"]
@@ -31,7 +31,7 @@ def reproduce_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, str
                           for n in c.get("runs", []))
         rows.append([c.get("claim", ""), c.get("preset", ""), c.get("measured", ""), cell(None, raw=links),
                      cell(None, raw=f"<code>{esc(c.get('command', ''))}</code>")])
-    claims = table(("claim", "preset", "measured", "runs", "command"), rows, table_id="claims")
+    claims = table(("claim", "preset", "measured", "runs", "command"), rows, table_id="claims-table")
     facts = kv_table([(k, value(doc[k])) for k in ("command", "engine", "quick", "fixed_input_scale", "hh_off")
                       if k in doc])
     entries = []

@@ -4,7 +4,8 @@ The walk over the keys is the one that generates docs/scenario.md
 (:mod:`spa_mj.scenario.docs`): the sections of :data:`spa_mj.scenario.SECTIONS`,
 their key fields (:func:`spa_mj.schema.keys_of`) and nested tables. The
 default of a key is the field's default; for ``[controller]`` and
-``[disturbance]`` that of the run's kind; for ``[nominal]`` the run's own
+``[disturbance]`` that of the run's kind (the ``kind`` key's own default is
+the default kind); for ``[nominal]`` the run's own
 ``[plant]`` value (what the nominal model copies when a file leaves it out).
 """
 
@@ -42,11 +43,12 @@ def scenario_rows(sc) -> list[tuple[str, object, str, object]]:
             rows += [(f"nominal.{n}", getattr(obj, n), plant_units.get(n, ""), getattr(sc.plant, n))
                      for n in PARAM_NAMES]
             continue
-        if "registry" in meta:
-            default = meta["registry"].config(obj.kind)
+        if "registry" in meta:  # the keys of the run's kind against that kind's defaults; the kind itself
+            home = field.default_factory().kind  # against the default kind
+            rows += [(k, v, u, home if k == f"{name}.kind" else d)
+                     for k, v, u, d in _walk(obj, meta["registry"].config(obj.kind), name)]
         else:
-            default = field.default_factory()
-        rows += list(_walk(obj, default, name))
+            rows += list(_walk(obj, field.default_factory(), name))
     return rows
 
 

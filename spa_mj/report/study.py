@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .figures import png_file_figure
 from .html import BAD_STATUSES, badge, cell, esc, kv_table, pre, table, value
-from .run import point_html, read_json
+from .run_page import point_html, read_json
 from .units import POINT_METRICS, unit_of
 
 __all__ = ["sweep_sections", "collection_sections", "href", "run_folders", "points_block"]
@@ -114,7 +114,7 @@ def points_block(entries: list[dict], keys: list[str], page_dir: Path, table_id:
     bad = sum(c == "bad" for c in cls)
     note = (f"<p>{len(entries)} points; {bad} marked in red (failed, diverged, lost track or unresolved). "
             "Click a column head to sort; a point's number links to its section.</p>\n")
-    return note + table(headers, rows, sortable=True, row_class=cls, table_id=table_id), "".join(sections)
+    return note + table(headers, rows, sortable=True, row_class=cls, table_id=f"{table_id}-table"), "".join(sections)
 
 
 def sweep_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, str]]:

@@ -68,7 +68,7 @@ def tune_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, str]]:
     counts = table(("state / status", "trials"), sorted(states.items()))
     cls = [None if r.get("status") in ("ok", "") and r.get("state") == "COMPLETE" else "bad" for r in rows]
     trials = table(head, [[_conv(r.get(h, "")) for h in head] for r in rows], sortable=True, row_class=cls,
-                   table_id="trials") if rows else '<p class="muted">no readable trials.csv</p>\n'
+                   table_id="trials-table") if rows else '<p class="muted">no readable trials.csv</p>\n'
     n_runs = len(run_folders(folder))
     runs = (f'<p>{n_runs} run folders (trial × variant) in <a href="{esc(href(folder / "runs", page_dir))}">'
             "runs/</a></p>\n") if (folder / "runs").is_dir() else ""
