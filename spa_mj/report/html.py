@@ -110,19 +110,20 @@ def cell(v, *, link: str | None = None, raw: str | None = None) -> Cell:
 def table(headers, rows, *, sortable: bool = False, row_class=None, table_id: str | None = None) -> str:
     """A table. ``rows`` hold ``<td>`` strings made by :func:`cell` (or plain values);
     ``row_class[i]`` is the class of row ``i`` (``"bad"``, ``"diff"``) or None."""
-    head = "".join(f"<th>{esc(h)}</th>" for h in headers)
+    head = "".join(f"<th>{esc(h)}</th>" for h in headers or ())
     body = []
     for i, r in enumerate(rows):
         cls = row_class[i] if row_class is not None else None
         tds = "".join(c if isinstance(c, Cell) else cell(c) for c in r)
         body.append(f'<tr class="{cls}">{tds}</tr>' if cls else f"<tr>{tds}</tr>")
     attrs = (' class="sortable"' if sortable else "") + (f' id="{esc(table_id)}"' if table_id else "")
-    return f"<table{attrs}><thead><tr>{head}</tr></thead><tbody>\n" + "\n".join(body) + "\n</tbody></table>\n"
+    thead = f"<thead><tr>{head}</tr></thead>" if head else ""
+    return f"<table{attrs}>{thead}<tbody>\n" + "\n".join(body) + "\n</tbody></table>\n"
 
 
 def kv_table(pairs) -> str:
     """A two-column table of ``(name, value text)``; values are escaped."""
-    return table(("", ""), [(esc(k), cell(None, raw=esc(v))) for k, v in pairs])
+    return table(None, [(cell(None, raw=esc(k)), cell(None, raw=esc(v))) for k, v in pairs])
 
 
 def png_uri(data: bytes) -> str:
