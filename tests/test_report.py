@@ -301,7 +301,7 @@ def test_margin_report_lists_every_evaluation(tmp_path, capsys):
 
 
 def test_reproduce_writes_the_claims_report(tmp_path, monkeypatch):
-    from spa_mj import reproduce as rp
+    from spa_mj.paper import reproduce as rp
 
     monkeypatch.setattr(rp, "RUNS", (rp.RUNS[2],))  # run1_engaged
     out = tmp_path / "rep"

@@ -2,7 +2,7 @@
 
 The page (``report.html`` inside FOLDER by default) works for every folder
 the tool writes, told apart by the kind in its ``manifest.json``
-(:mod:`spa_mj.folders`): a run (``simulate``), a study (``sweep``), a
+(:mod:`spa_mj.infra.folders`): a run (``simulate``), a study (``sweep``), a
 tuning study (``tune``), a margin search (``margin``), a reproduction
 (``reproduce``), and any other folder of run folders (the validation runs of
 ``spa-mj check``, ``linearize``). It needs no network: the figures are inline
@@ -20,7 +20,7 @@ import json
 import os
 from pathlib import Path
 
-from ..folders import _TMP, MANIFEST, OutFolderError, read_manifest, write_text_atomic
+from spa_mj.infra.folders import _TMP, MANIFEST, OutFolderError, read_manifest, write_text_atomic
 
 __all__ = ["REPORT", "ReportError", "write_report", "folder_kind", "display_name", "add_arguments", "run"]
 
@@ -60,26 +60,26 @@ def display_name(folder: Path) -> str:
 
 
 def _sections(kind: str, folder: Path, page_dir: Path):
-    from .study import collection_sections, href
+    from spa_mj.report.study import collection_sections, href
 
     if kind == "run":
-        from .run_page import run_sections
+        from spa_mj.report.run_page import run_sections
 
         return run_sections(folder, href(folder, page_dir))
     if kind == "sweep":
-        from .study import sweep_sections
+        from spa_mj.report.study import sweep_sections
 
         return sweep_sections(folder, page_dir)
     if kind == "tune":
-        from .tune import tune_sections
+        from spa_mj.report.tune import tune_sections
 
         return tune_sections(folder, page_dir)
     if kind == "margin":
-        from .margin import margin_sections
+        from spa_mj.report.margin import margin_sections
 
         return margin_sections(folder, page_dir)
     if kind == "reproduce":
-        from .reproduce import reproduce_sections
+        from spa_mj.report.reproduce import reproduce_sections
 
         return reproduce_sections(folder, page_dir)
     return collection_sections(folder, page_dir)
@@ -87,7 +87,7 @@ def _sections(kind: str, folder: Path, page_dir: Path):
 
 def _ours(path: Path) -> bool:
     """Whether the file at ``path`` is a page this command wrote (its generator mark)."""
-    from .html import GENERATOR
+    from spa_mj.report.html import GENERATOR
 
     try:
         with open(path, "rb") as fh:
@@ -164,7 +164,7 @@ def write_report(folder: Path, out: Path | None = None, *, kind: str | None = No
         raise ReportError(f"{folder}: not a folder" if os.path.lexists(folder) else f"{folder}: no such folder")
     kind = kind or folder_kind(folder)
     target = _target(folder, out)
-    from .html import page
+    from spa_mj.report.html import page
 
     sections = _sections(kind, folder, target.parent)
     name = display_name(folder)
@@ -186,7 +186,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     """``spa-mj report``: check the folder and ``--out``, claim the folder, write the page."""
-    from ..folders import _Claim
+    from spa_mj.infra.folders import _Claim
 
     folder = Path(args.folder)
     if not folder.is_dir():

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .html import figure, png_uri
+from spa_mj.report.html import figure, png_uri
 
 __all__ = ["run_figures", "png_file_figure", "envelope", "PNG_MAGIC"]
 
@@ -70,7 +70,7 @@ def run_figures(npz: Path, metrics: dict) -> str:
         return ""
     if "t" not in tape or tape["t"].size == 0:
         return "<p class=\"muted\">the tape is empty (the run stopped before its first record point)</p>\n"
-    from ..plots import pyplot
+    from spa_mj.run.plots import pyplot
 
     plt = pyplot()
     out = []

@@ -6,9 +6,9 @@ import io
 import math
 from pathlib import Path
 
-from .html import badge, cell, esc, figure, kv_table, png_uri, table, value
-from .run_page import read_json
-from .study import href
+from spa_mj.report.html import badge, cell, esc, figure, kv_table, png_uri, table, value
+from spa_mj.report.run_page import read_json
+from spa_mj.report.study import href
 
 __all__ = ["margin_sections"]
 
@@ -24,7 +24,7 @@ def _figure(doc: dict) -> str:
            and math.isfinite(x) and math.isfinite(y)]
     if not pts:
         return ""
-    from ..plots import pyplot
+    from spa_mj.run.plots import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.4))

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .figures import png_file_figure
-from .html import cell, esc, kv_table, table, value
-from .run_page import read_json
-from .study import points_block
+from spa_mj.report.figures import png_file_figure
+from spa_mj.report.html import cell, esc, kv_table, table, value
+from spa_mj.report.run_page import read_json
+from spa_mj.report.study import points_block
 
 __all__ = ["reproduce_sections"]
 

@@ -13,10 +13,10 @@ import platform
 import subprocess
 from pathlib import Path
 
-from .figures import png_file_figure, run_figures
-from .html import badge, cell, esc, kv_table, num, table, value
-from .scenario_table import scenario_html
-from .units import POINT_METRICS, RUN_METRICS, label_of, unit_of
+from spa_mj.report.figures import png_file_figure, run_figures
+from spa_mj.report.html import badge, cell, esc, kv_table, num, table, value
+from spa_mj.report.scenario_table import scenario_html
+from spa_mj.report.units import POINT_METRICS, RUN_METRICS, label_of, unit_of
 
 __all__ = ["read_json", "run_sections", "status_html", "point_html", "NUMERICS"]
 
@@ -111,7 +111,7 @@ def run_sections(folder: Path, href: str = ".") -> list[tuple[str, str, str]]:
     if not figs:
         figs = '<p class="muted">no readable trajectory.npz: no figures</p>\n'
     model = png_file_figure(folder / "model.png", "the drive as MuJoCo renders it (model.png)")
-    from . import display_name
+    from spa_mj.report import display_name
 
     files = f'<p>folder: <a href="{esc(href)}">{esc(display_name(folder))}</a></p>\n'
     return [

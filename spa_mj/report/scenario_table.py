@@ -13,13 +13,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .html import cell, esc, pre, table
+from spa_mj.report.html import cell, esc, pre, table
 
 __all__ = ["scenario_rows", "scenario_html"]
 
 
 def _walk(obj, default, prefix: str):
-    from ..schema import is_subsection, keys_of
+    from spa_mj.infra.schema import is_subsection, keys_of
 
     for f in keys_of(type(obj)):
         v = getattr(obj, f.name)
@@ -32,8 +32,8 @@ def _walk(obj, default, prefix: str):
 
 def scenario_rows(sc) -> list[tuple[str, object, str, object]]:
     """``[(dotted key, value, unit, default)]`` of a resolved scenario, in the file's order."""
-    from ..scenario import PARAM_NAMES, SECTIONS, PlantConfig
-    from ..schema import keys_of
+    from spa_mj.scenario import PARAM_NAMES, SECTIONS, PlantConfig
+    from spa_mj.infra.schema import keys_of
 
     plant_units = {f.name: f.metadata.get("unit", "") for f in keys_of(PlantConfig)}
     rows = []
@@ -61,7 +61,7 @@ def _same(a, b) -> bool:
 
 
 def _text(v) -> str:
-    from ..scenario.write import toml_value
+    from spa_mj.scenario.write import toml_value
 
     try:
         return toml_value(v)
@@ -72,8 +72,8 @@ def _text(v) -> str:
 def scenario_html(path: Path) -> str:
     """The table of ``scenario.toml``'s keys (differences from the defaults highlighted), or
     its text when this version of spa_mj cannot read it."""
-    from ..errors import ScenarioError
-    from ..scenario import load_scenario
+    from spa_mj.infra.errors import ScenarioError
+    from spa_mj.scenario import load_scenario
 
     if not path.is_file():
         return '<p class="muted">no scenario.toml in this folder</p>\n'

@@ -12,10 +12,10 @@ import json
 import os
 from pathlib import Path
 
-from .figures import png_file_figure
-from .html import BAD_STATUSES, badge, cell, esc, kv_table, pre, table, value
-from .run_page import point_html, read_json
-from .units import POINT_METRICS, unit_of
+from spa_mj.report.figures import png_file_figure
+from spa_mj.report.html import BAD_STATUSES, badge, cell, esc, kv_table, pre, table, value
+from spa_mj.report.run_page import point_html, read_json
+from spa_mj.report.units import POINT_METRICS, unit_of
 
 __all__ = ["sweep_sections", "collection_sections", "href", "run_folders", "points_block"]
 

@@ -6,9 +6,9 @@ import csv
 import math
 from pathlib import Path
 
-from .figures import png_file_figure
-from .html import esc, kv_table, pre, table
-from .study import href, run_folders
+from spa_mj.report.figures import png_file_figure
+from spa_mj.report.html import esc, kv_table, pre, table
+from spa_mj.report.study import href, run_folders
 
 __all__ = ["tune_sections", "read_trials", "best_row"]
 

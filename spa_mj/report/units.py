@@ -68,7 +68,7 @@ POINT_METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_en
 def _declared() -> dict:
     """Units declared by the package's metric declarations, when it has them."""
     try:  # the declared outputs table, when the installed package provides one
-        from ..run import outputs  # type: ignore[attr-defined]
+        from spa_mj.run import outputs  # type: ignore[attr-defined]
     except ImportError:
         return {}
     table = getattr(outputs, "UNITS", None)
