@@ -327,6 +327,22 @@ def test_folder_of_run_folders(tmp_path, folders):
     assert '<a href="#r-0">runs/first</a>' in text and '<a href="runs/first/">' in text
 
 
+def test_folder_of_nested_results_folders(tmp_path, folders):
+    """A folder without a manifest holding results folders at any depth up to MAX_DEPTH (the root
+    of spa-mj check's DIR/<file>/<case>/<engine>): its runs, and its other outputs linked."""
+    root = tmp_path / "check"
+    shutil.copytree(folders["run"], root / "validate_paper" / "run1" / "analytic")
+    shutil.copytree(folders["sweep"], root / "validate_paper" / "margins" / "analytic" / "study")
+    shutil.copytree(folders["run"], root / "a" / "b" / "c" / "d" / "too_deep")
+    assert cli.main(["report", str(root)]) == 0
+    text = _page(root / REPORT)
+    assert not (root / "manifest.json").exists()
+    assert '<a href="#r-0">validate_paper/run1/analytic</a>' in text and "too_deep" not in text
+    assert text.count('class="point"') == 1  # the study's points stay on the study's page
+    assert '<a href="validate_paper/margins/analytic/study/report.html">' in text
+    assert "points 4, ok 2, diverged 2, failed 0" in text
+
+
 # -------------------------------------------------------------- bad input
 
 
@@ -342,12 +358,13 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, folders, capsys):
     cases = [
         ([str(tmp_path / "missing")], "no such folder"),
         ([str(run / "metrics.json")], "not a folder"),
-        ([str(tmp_path)], "holds no manifest.json"),
+        ([str(tmp_path / "empty")], "holds no manifest.json and no results folder"),
         ([str(run), "--out", str(run / "other.html")], "must be"),
         ([str(run), "--out", str(run / "scenario.toml")], "must be"),
         ([str(run), "--out", str(tmp_path)], "is a folder"),
         ([str(run), "--out", str(tmp_path / "no" / "r.html")], "does not exist"),
     ]
+    (tmp_path / "empty" / "a" / "b").mkdir(parents=True)
     user = tmp_path / "mine.html"
     user.write_text("<p>my notes</p>", encoding="utf-8")
     cases.append(([str(run), "--out", str(user)], "not a report spa-mj wrote"))

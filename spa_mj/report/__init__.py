@@ -28,7 +28,8 @@ REPORT = "report.html"
 """Name of the report inside a results folder."""
 
 _TITLES = {"run": "run", "sweep": "study", "tune": "tuning study", "margin": "margin search",
-           "reproduce": "reproduction of the paper", "linearize": "linearization"}
+           "reproduce": "reproduction of the paper", "linearize": "linearization",
+           "collection": "results folders"}
 
 
 class ReportError(OutFolderError):
@@ -36,19 +37,25 @@ class ReportError(OutFolderError):
 
 
 def folder_kind(folder: Path) -> str:
-    """The kind of results ``folder`` holds: its manifest's.
+    """The kind of results ``folder`` holds: its manifest's; ``collection`` for a folder
+    without one that holds results folders (e.g. the root of ``spa-mj check``'s runs).
 
     Raises
     ------
     ReportError
-        ``folder`` has no manifest (it is not a folder spa-mj wrote).
+        ``folder`` has no manifest and no results folder below it.
     OutFolderError
         Its manifest is not a spa-mj manifest.
     """
     man = read_manifest(folder)
-    if man is None:
-        raise ReportError(f"{folder}: holds no {MANIFEST}; not a results folder spa-mj wrote")
-    return man["kind"]
+    if man is not None:
+        return man["kind"]
+    from spa_mj.report.study import MAX_DEPTH, nested_outputs
+
+    if nested_outputs(folder):
+        return "collection"
+    raise ReportError(f"{folder}: holds no {MANIFEST} and no results folder spa-mj wrote "
+                      f"(within {MAX_DEPTH} levels); not a results folder")
 
 
 def display_name(folder: Path) -> str:

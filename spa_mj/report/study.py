@@ -17,7 +17,7 @@ from spa_mj.report.html import BAD_STATUSES, badge, cell, esc, kv_table, pre, ta
 from spa_mj.report.run_page import point_html, read_json
 from spa_mj.report.units import POINT_METRICS, unit_of
 
-__all__ = ["sweep_sections", "collection_sections", "href", "run_folders", "points_block"]
+__all__ = ["sweep_sections", "collection_sections", "href", "run_folders", "nested_outputs", "points_block", "MAX_DEPTH"]
 
 _STAT_COLS = ("n", "mean", "median", "p95", "max", "cvar95")
 _CSV_ROWS = 5000  # rows of a results table shown in full; more are cut with a note
@@ -156,6 +156,41 @@ def run_folders(folder: Path) -> list[Path]:
     return out
 
 
+MAX_DEPTH = 4
+"""How deep below a folder of results :func:`nested_outputs` looks for run folders and other outputs."""
+_MAX_DIRS = 50_000  # folders visited at most while looking
+
+
+def nested_outputs(folder: Path) -> list[tuple[Path, str]]:
+    """The results folders below ``folder`` (not itself), up to :data:`MAX_DEPTH` levels:
+    ``(path, kind)`` where kind is ``run`` for a folder with ``metrics.json``, else its manifest's.
+    The search does not go into a results folder (a study's points are on its own page)."""
+    from spa_mj.infra.folders import MANIFEST, read_manifest
+
+    found, seen = [], 0
+    stack = [(folder, 0)]
+    while stack and seen < _MAX_DIRS:
+        here, depth = stack.pop()
+        try:
+            subs = sorted((p for p in here.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")),
+                          reverse=True)
+        except OSError:
+            continue
+        for p in subs:
+            seen += 1
+            if (p / "metrics.json").is_file():
+                found.append((p, "run"))
+            elif (p / MANIFEST).is_file():
+                try:
+                    man = read_manifest(p)
+                except ValueError:
+                    man = None
+                found.append((p, man["kind"] if man else "?"))
+            elif depth + 1 < MAX_DEPTH:
+                stack.append((p, depth + 1))
+    return sorted(found, key=lambda pk: pk[0].relative_to(folder).as_posix())
+
+
 def _csv_html(path: Path) -> str:
     try:
         with open(path, newline="", encoding="utf-8") as fh:
@@ -189,8 +224,17 @@ def collection_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, st
     texts = "".join(f"<h3>{esc(p.name)}</h3>\n" + pre(p.read_text(encoding="utf-8", errors="replace")[:50000])
                     for p in sorted(folder.glob("*.md")))
     figs = "".join(png_file_figure(p, p.name) for p in sorted(folder.glob("*.png")))
-    entries = []
-    for i, f in enumerate(run_folders(folder)):
+    entries, others = [], []
+    outputs = nested_outputs(folder)
+    for f, kind in outputs:
+        if kind != "run":
+            report = f / "report.html"
+            link = href(report if report.is_file() else f, page_dir)
+            st = read_json(f / "summary.json")
+            st = st.get("stats") if isinstance(st, dict) and isinstance(st.get("stats"), dict) else {}
+            counts = ", ".join(f"{k} {st[k]}" for k in ("points", "ok", "diverged", "failed") if k in st)
+            others.append([cell(None, link=link, raw=esc(f.relative_to(folder).as_posix())), kind, counts])
+    for i, f in enumerate(f for f, kind in outputs if kind == "run"):
         m = read_json(f / "metrics.json")
         m = m if isinstance(m, dict) else {}
         row = {k: m.get(k) for k in POINT_METRICS if k in m}
@@ -205,6 +249,9 @@ def collection_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, st
     if entries:
         tbl, secs = points_block(entries, [], page_dir, "runs")
         out += [("runs", "Runs", tbl), ("run-sections", "Each run", secs)]
+    if others:
+        out.append(("outputs", "Other results folders", table(("folder", "kind", "statuses"), others, sortable=True,
+                                                               table_id="outputs-table")))
     if not out:
         out.append(("contents", "Contents", '<p class="muted">no results tables, figures or run folders '
                     "in this folder</p>\n"))
