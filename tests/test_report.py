@@ -286,6 +286,19 @@ def test_tune_report_history_best_and_trials(folders):
     assert text.count("<figure>") == 2
 
 
+def test_report_in_a_tuning_folder_survives_more_trials(tmp_path, folders, capsys):
+    tune = tmp_path / "tune"
+    shutil.copytree(folders["tune"], tune)
+    assert cli.main(["report", str(tune)]) == 0
+    f = tmp_path / "tune.toml"
+    f.write_text(TUNE, encoding="utf-8")
+    assert cli.main(["tune", str(f), "--trials", "1", "--executor", "serial", "--quiet", "--out", str(tune)]) in (0, 1)
+    assert REPORT in _manifest(tune)["files"]
+    assert cli.main(["report", str(tune)]) == 0
+    assert "<p>4 trials</p>" in _page(tune / REPORT)
+    capsys.readouterr()
+
+
 def test_margin_report_lists_every_evaluation(tmp_path, capsys):
     out = tmp_path / "margin"
     assert cli.main(["margin", "--key", "plant.k", "--limit", "1.002x", "--range", "4,12", "--coarse", "3",
@@ -390,7 +403,9 @@ def test_report_elsewhere_and_again(tmp_path, folders, capsys):
     assert cli.main(["report", str(run), "--out", str(other)]) == 0
     assert REPORT not in _manifest(run)["files"] and not (run / REPORT).exists()
     assert '<a href="run/">run</a>' in _page(other)  # the folder's address from the page
+    first = other.read_bytes()
     assert cli.main(["report", str(run), "--out", str(other)]) == 0  # its own report is replaced
+    assert other.read_bytes() == first  # deterministic
     assert cli.main(["report", str(run)]) == 0 and cli.main(["report", str(run)]) == 0
     assert _manifest(run)["files"].count(REPORT) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["elsewhere.html", "run"]  # no temporaries
