@@ -175,7 +175,7 @@ def cmd_simulate(args) -> int:
         record, extra = stepcheck.run(assembly)
         doc = write_results(record, sc, folder, plots=not args.no_plots, extra_metrics=extra)
         if not args.no_plots:
-            write_report(folder, kind="run")  # report.html (listed in the manifest on commit)
+            write_report(folder, kind="run", best_effort=True)  # report.html (listed in the manifest on commit)
     _say(f"scenario   {sc.source}")
     _say(f"engine     {record.engine}   controller {record.controller}   "
          f"t_final {sc.sim.t_final:g} s   wall {record.wall_time_s:.2f} s   steps {record.steps}")

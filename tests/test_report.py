@@ -223,6 +223,22 @@ def test_simulate_with_plots_writes_the_report(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
+def test_a_report_that_fails_never_costs_the_run(tmp_path, monkeypatch, capsys):
+    """simulate writes its results folder even when the page cannot be made: one warning line."""
+    from spa_mj.report import run_page
+
+    def broken(*_a, **_k):
+        raise RuntimeError("figure backend exploded")
+
+    monkeypatch.setattr(run_page, "run_figures", broken)
+    run = make_run(tmp_path, plots=True)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["spa-mj: warning: no report.html for run (RuntimeError: figure backend exploded)"]
+    assert (run / "metrics.json").is_file() and not (run / REPORT).exists()
+    assert REPORT not in _manifest(run)["files"]
+    assert sorted(p.name for p in run.parent.iterdir()) == ["run"]
+
+
 # ------------------------------------------------------------- a study
 
 

@@ -224,7 +224,7 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
                    "claims": claims({r["name"]: r for r in rows}, engine, quick)}
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         (tmp / "report.md").write_text(report(rows, engine, quick, sigma), encoding="utf-8")
-        write_report(tmp, kind="reproduce")  # report.html (listed in the manifest on commit)
+        write_report(tmp, kind="reproduce", best_effort=True)  # report.html (listed in the manifest on commit)
     return rows
 
 

@@ -139,7 +139,8 @@ def _own(folder: Path, target: Path) -> None:
         write_text_atomic(p, json.dumps(doc, indent=2) + "\n")
 
 
-def write_report(folder: Path, out: Path | None = None, *, kind: str | None = None) -> Path:
+def write_report(folder: Path, out: Path | None = None, *, kind: str | None = None,
+                 best_effort: bool = False) -> Path | None:
     """Write the self-contained HTML report of the results folder ``folder``.
 
     Parameters
@@ -154,11 +155,16 @@ def write_report(folder: Path, out: Path | None = None, *, kind: str | None = No
         The folder's kind when it has no manifest yet (``run``, ``sweep``,
         ``tune``, ``margin``, ``reproduce``; anything else is shown as a
         folder of run folders).
+    best_effort : bool
+        For the commands that write the report beside their results
+        (``simulate``, ``sweep --plots``, ``reproduce``): a report that
+        cannot be made is one warning line on stderr and None, never the
+        loss of the results.
 
     Returns
     -------
-    Path
-        The file written.
+    Path or None
+        The file written (None: ``best_effort`` and it could not be).
 
     Raises
     ------
@@ -166,6 +172,15 @@ def write_report(folder: Path, out: Path | None = None, *, kind: str | None = No
         ``folder`` is not a results folder, or ``out`` cannot be written or
         is a file this command did not write.
     """
+    if best_effort:
+        try:
+            return write_report(folder, out, kind=kind)
+        except Exception as exc:  # the results stand without their page
+            import sys
+
+            text = f"spa-mj: warning: no {REPORT} for {display_name(Path(folder))} ({type(exc).__name__}: {exc})"
+            print(text.replace("\n", " ")[:400], file=sys.stderr)
+            return None
     folder = Path(folder)
     if not folder.is_dir():
         raise ReportError(f"{folder}: not a folder" if os.path.lexists(folder) else f"{folder}: no such folder")

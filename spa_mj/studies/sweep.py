@@ -233,7 +233,7 @@ def _run_points(study: Path, points, ids, design, workers, executor, scheduler, 
     _write_summary(study, ordered, design)
     if plots:
         _study_figures(study, ordered, design, say if not quiet else (lambda *_: None))
-        write_report(study, kind="sweep")  # report.html (listed in the manifest on exit)
+        write_report(study, kind="sweep", best_effort=True)  # report.html (listed in the manifest on exit)
     return ordered
 
 
