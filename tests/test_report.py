@@ -397,6 +397,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, folders, capsys):
     user = tmp_path / "mine.html"
     user.write_text("<p>my notes</p>", encoding="utf-8")
     cases.append(([str(run), "--out", str(user)], "not a report spa-mj wrote"))
+    (tmp_path / "link.html").symlink_to(user)
+    cases.append(([str(run), "--out", str(tmp_path / "link.html")], "not a report spa-mj wrote"))
+    shutil.copytree(folders["run"], tmp_path / "other")
+    cases.append(([str(run), "--out", str(tmp_path / "other" / "x.html")], "inside another results folder"))
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "manifest.json").write_text("{", encoding="utf-8")
     cases.append(([str(tmp_path / "bad")], "not a spa-mj manifest"))

@@ -121,7 +121,9 @@ def _target(folder: Path, out: Path | None) -> Path:
         raise ReportError(f"{target}: its folder {res.parent} does not exist")
     if not os.access(res.parent, os.W_OK):
         raise ReportError(f"{target}: cannot write in {res.parent} (permission denied)")
-    if os.path.lexists(res) and (res.is_symlink() or not _ours(res)):
+    if res.parent != top and (res.parent / MANIFEST).is_file():
+        raise ReportError(f"{target}: is inside another results folder ({res.parent}); write it elsewhere")
+    if os.path.islink(target) or (os.path.lexists(res) and not _ours(res)):
         raise ReportError(f"{target}: exists and is not a report spa-mj wrote; refusing to replace it")
     return res
 
