@@ -115,6 +115,7 @@ MODULE_COMMANDS = {
     "keys": ("spa_mj.scenario.keys", "list the scenario keys (name, default, unit, range, meaning), or --outputs"),
     "margin": ("spa_mj.studies.margin_command", "find the largest value of a key for which a metric stays within a limit"),
     "tune": ("spa_mj.studies.tune", "tune a controller's parameters with Optuna under one trial budget"),
+    "report": ("spa_mj.report", "write one self-contained HTML page (report.html) of a results folder"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit
@@ -157,11 +158,17 @@ def _fmt(v, unit="") -> str:
 
 
 def cmd_simulate(args) -> int:
+    from spa_mj.infra.folders import atomic_folder
+    from spa_mj.report import write_report
     from spa_mj.run import pipeline
 
     sc = _load(args)
     out = Path(args.out) if args.out else _default_out(args, sc)
-    result = pipeline.run(sc, out, plots=not args.no_plots)  # refuses a bad --out before the run
+    assembly = pipeline.validate(sc)
+    with atomic_folder(out, "run") as folder:  # refuses a bad --out before the run
+        result = pipeline.run_into(sc, folder, plots=not args.no_plots, assembly=assembly)
+        if not args.no_plots:
+            write_report(folder, kind="run", best_effort=True)  # report.html (listed in the manifest on commit)
     record, doc = result.record, result.metrics
     _say(f"scenario   {sc.source}")
     _say(f"engine     {record.engine}   controller {record.controller}   "
