@@ -36,7 +36,7 @@ from pathlib import Path
 
 from spa_mj.run.outputs import EXIT_CODES
 
-__all__ = ["Result", "validate", "evaluate", "run", "run_into", "status_line"]
+__all__ = ["Result", "validate", "evaluate", "would_refine", "run", "run_into", "status_line"]
 
 
 @dataclass(frozen=True)
@@ -136,6 +136,24 @@ def _measure(assembly, record, extra: dict | None = None):
     return (doc, status, reason, *sentinel(record, assembly))
 
 
+def _in_doubt(sent: float, status: str, step_bad: bool) -> bool:
+    from spa_mj.run.numerics import TRIP
+
+    return sent > TRIP or step_bad or status in ("lost_track", "diverged")
+
+
+def would_refine(assembly, record) -> bool:
+    """Would :func:`evaluate` of this first run (no step check) rerun it at a finer step?
+
+    A batch of MuJoCo points holds the process's callbacks while it steps: the
+    points it answers True for are evaluated after the batch has finished.
+    """
+    if assembly.sim.engine != "mujoco" or assembly.sim.refine != "auto":
+        return False
+    _doc, status, _reason, sent, _gain = _measure(assembly, record)
+    return _in_doubt(sent, status, False)
+
+
 def evaluate(assembly, record=None):
     """Run ``assembly`` to a verdict. Returns ``(record, metrics)`` (see the module docstring).
 
@@ -154,7 +172,7 @@ def evaluate(assembly, record=None):
     doc, status, reason, sent, gain = _measure(assembly, record, extra)
     attempts = [_attempt(sim, record, doc, status, sent)]
     step_bad = bool(extra) and not extra["step_check"]["converged"]
-    doubt = sent > TRIP or step_bad or status in ("lost_track", "diverged")
+    doubt = _in_doubt(sent, status, step_bad)
     resolved = status != "unresolved"
     if sim.engine == "mujoco" and doubt:
         if sim.refine == "off":

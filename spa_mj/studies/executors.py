@@ -223,20 +223,35 @@ def _threaded(jobs: list, workers: int, driver: str = "threads"):
 
 
 def _threaded_rows(jobs, assemblies, batch):
-    """The rows of a batch's runs: each run's verdict (and any refinement, here) and its folder."""
-    from spa_mj.run.pipeline import evaluate
+    """The rows of a batch's runs: each run's verdict and its folder.
+
+    A run whose verdict needs refinement (:func:`spa_mj.run.pipeline.would_refine`)
+    is refined after the batch has finished: the batch holds the process's
+    MuJoCo callbacks while it steps.
+    """
+    from spa_mj.run.pipeline import evaluate, would_refine
     from spa_mj.run.results import write_results
 
-    for i, rec, exc in batch:
+    def finish(i, rec):
         job = jobs[i]
-        if exc is None:
-            try:
-                rec, doc = evaluate(assemblies[i], rec)
-                with atomic_folder(job[3], "run") as tmp:
-                    write_results(rec, job[2], tmp, plots=job[4], doc=doc)
-            except Exception as e:  # one bad point must not abort the study
-                exc = e
-        yield _row(job, error=_error_text(exc)) if exc is not None else _row(job, doc)
+        try:
+            rec, doc = evaluate(assemblies[i], rec)
+            with atomic_folder(job[3], "run") as tmp:
+                write_results(rec, job[2], tmp, plots=job[4], doc=doc)
+        except Exception as e:  # one bad point must not abort the study
+            return _row(job, error=_error_text(e))
+        return _row(job, doc)
+
+    later = []
+    for i, rec, exc in batch:
+        if exc is not None:
+            yield _row(jobs[i], error=_error_text(exc))
+        elif would_refine(assemblies[i], rec):
+            later.append((i, rec))
+        else:
+            yield finish(i, rec)
+    for i, rec in later:
+        yield finish(i, rec)
 
 
 # ------------------------------------------------------------------ dask
