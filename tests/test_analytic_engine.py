@@ -291,5 +291,16 @@ def test_peak_of_a_smooth_torque_is_the_grid_max_to_the_sampling_error(kind):
 
 
 def test_setup_time_is_separate_from_the_loop():
-    _, r = run_analytic("controller.kind=lqr", "sim.t_final=1", "sim.t_steady=0.5")
-    assert 0.0 < r.setup_time_s < r.wall_time_s
+    """setup_time_s (assembly to loop) and wall_time_s (the loop alone) are disjoint parts of
+    one call: both finite and >= 0, and together no longer than the call itself (counting
+    the loop in both would exceed it; no ratio of two timings is asserted, which load can flip)."""
+    import math
+    import time
+
+    a = assemble(scenario("controller.kind=lqr", "sim.t_final=1", "sim.t_steady=0.5"))
+    t0 = time.perf_counter()
+    r = simulate(a)
+    elapsed = time.perf_counter() - t0
+    assert all(math.isfinite(v) and v >= 0.0 for v in (r.setup_time_s, r.wall_time_s))
+    assert r.wall_time_s > 0.0 and r.steps > 0  # the loop ran and was timed
+    assert r.setup_time_s + r.wall_time_s <= elapsed

@@ -191,14 +191,29 @@ def test_convergence_order_ideal():
     assert 3.7 < p_rk4 < 4.3
 
 
-def test_convergence_order_spa_reported():
-    """SPA's loop is stiff (s-pole near -f4 K): the order is measured and reported."""
-    sc = sc_of(t_final=0.5)
+@pytest.mark.slow
+def test_convergence_order_spa():
+    """SPA, run 1's first 0.1 s (the transient, phi grows to 2.5): Euler first order, RK4 fourth.
+
+    The loop is stiff (s-pole near -f4 K, docs/equations.md §9), so the steps must be small
+    for either method to be in its asymptotic regime. Measured (max error over the four
+    states against the analytic engine at rtol 1e-12): the observed RK4 order for the step
+    pairs (1e-5, 5e-6), (5e-6, 2.5e-6), (2.5e-6, 1.25e-6), (1.25e-6, 6.25e-7) is 4.34,
+    3.49, 3.76, 3.90, the deficit from 4 shrinking by about half per halving once h is
+    small enough; Euler's for (2e-5, 1e-5) ... (2.5e-6, 1.25e-6) is 1.27, 1.04, 1.02, 1.01.
+    The last pair of each is used (RK4 errors 1.2e-7 and 8.3e-9, far above the reference's
+    floor). Tolerances: RK4 +-0.2, twice its measured deficit 0.10; Euler +-0.05, over twice
+    the previous pair's deficit 0.02. Both are far from the neighbouring orders (3 or 5,
+    0 or 2). Over 0.5 s the same RK4 steps give 4.5 (the later, stiffer dynamics are not
+    yet asymptotic there): the short window is the one that is.
+    """
+    sc = sc_of("sim.record_dt=0.001", t_final=0.1)
     ref = tight(sc)
-    p_euler, e1 = _order(sc, "Euler", 1e-5, ref)
-    p_rk4, e2 = _order(sc, "RK4", 5e-6, ref)
+    p_euler, e1 = _order(sc, "Euler", 1.25e-6, ref)
+    p_rk4, e2 = _order(sc, "RK4", 6.25e-7, ref)
     print(f"SPA observed order: Euler {p_euler:.3f} {e1}, RK4 {p_rk4:.3f} {e2}")
-    assert p_euler > 0.5 and p_rk4 > 1.0  # it converges, whatever the order
+    assert 0.95 < p_euler < 1.05  # measured 1.008
+    assert 3.8 < p_rk4 < 4.2  # measured 3.899
 
 
 @pytest.mark.parametrize("on", ["drive", "load"])

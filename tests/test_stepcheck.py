@@ -142,12 +142,21 @@ def test_cli_warns_in_one_line_and_writes_step_check(tmp_path, capsys):
 
 
 def test_cli_is_quiet_when_converged_and_without_the_check(tmp_path, capsys):
+    import math
+    import time
+
+    t0 = time.perf_counter()
     rc, err, doc = _cli(tmp_path, capsys, *RUN1, "sim.step_check=true")
+    elapsed = time.perf_counter() - t0
     assert rc == 0 and err == []
     assert doc["step_check"]["converged"] is True
     assert set(doc["step_check"]["rel_change"]) == {"rms_error_ss", "max_error_ss", "final_adaptive"}
     assert doc["peak_abs_u"] > 100 > 10 > doc["max_abs_u"]  # run 1's spike, hidden by the grid
-    assert 0 < doc["setup_time_s"] < doc["wall_time_s"]
+    # the setup, the run's loop and the refined run's loop are disjoint parts of the command:
+    # each finite and >= 0, together within its time (no ratio of timings, which load can flip)
+    times = (doc["setup_time_s"], doc["wall_time_s"], doc["step_check"]["refined_wall_time_s"])
+    assert all(math.isfinite(v) and v >= 0.0 for v in times) and doc["wall_time_s"] > 0.0
+    assert sum(times) <= elapsed
     rc, err, doc = _cli(tmp_path, capsys, *RUN1)
     assert rc == 0 and err == [] and "step_check" not in doc
 

@@ -369,7 +369,8 @@ def test_summary_holds_points_and_their_statistics(tmp_path):
 
 
 def test_plots_write_the_study_figures_into_the_manifest(tmp_path):
-    pytest.importorskip("spa_mj.studyplots")
+    import spa_mj.studyplots  # noqa: F401  (a plain import: this project's module must import)
+
     f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [8.0, 9.0]\n')
     out = tmp_path / "out"
     run_sweep(f, out, executor="serial", plots=True, **QUIET)
@@ -429,13 +430,27 @@ def test_a_second_sweep_into_the_same_study_at_once_is_refused(tmp_path):
     assert [q.name for d in (tmp_path, out, out / "runs") for q in d.iterdir() if q.name.startswith(".")] == []
 
 
+def _fork_workers(monkeypatch):
+    """Make the process executor start its workers by fork, whatever the default start method.
+
+    The tests below wrap the engine in this process (monkeypatch); only a forked worker
+    inherits the wrapper (spawn and forkserver import the package afresh). Requesting fork
+    explicitly keeps them meaningful where it is no longer the default (Python 3.14 on Linux).
+    """
+    import functools
+    import multiprocessing
+
+    import spa_mj.executors as executors
+
+    real = executors.ProcessPoolExecutor
+    fork = multiprocessing.get_context("fork")
+    monkeypatch.setattr(executors, "ProcessPoolExecutor", functools.partial(real, mp_context=fork))
+
+
 def test_process_executor_with_one_worker_runs_points_in_a_child(tmp_path, monkeypatch):
     """--executor process --workers 1: the point's run happens in another process
     (its pid recorded by a wrapped engine); --executor serial runs it here."""
-    import multiprocessing
-
-    if multiprocessing.get_start_method() != "fork":
-        pytest.skip("the pid-recording wrapper reaches the worker only by fork")
+    _fork_workers(monkeypatch)
     import spa_mj.engines as engines
 
     real = engines.simulate
@@ -460,10 +475,7 @@ def test_a_process_worker_that_dies_fails_its_points_and_leaves_nothing(tmp_path
     """A worker process killed mid-point (os._exit inside the run): its points are
     failed (BrokenProcessPool), their folders absent, the dead worker's temporary
     removed when the study closes; the next invocation runs them."""
-    import multiprocessing
-
-    if multiprocessing.get_start_method() != "fork":
-        pytest.skip("the dying wrapper reaches the worker only by fork")
+    _fork_workers(monkeypatch)
     import spa_mj.engines as engines
 
     real = engines.simulate
