@@ -133,6 +133,7 @@ def _parser() -> argparse.ArgumentParser:
 MODULE_COMMANDS = {
     "margin": ("spa_mj.margin", "find the largest value of a key for which a metric stays within a limit"),
     "tune": ("spa_mj.tune", "tune a controller's parameters with Optuna under one trial budget"),
+    "docs": ("spa_mj.docgen", "write the generated docs (docs/scenario.md, ...); --check lists those out of date"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,7 +14,7 @@ from spa_mj.assemble import assemble, make_controller, make_disturbance
 from spa_mj.controllers import CONTROLLERS, Controller, ControllerConfig
 from spa_mj.registry import Registry, UnknownKind
 from spa_mj.scenario import ScenarioError, load_scenario
-from spa_mj.schema import Real, key, kind_key
+from spa_mj.schema import Real, key, keys_of, kind_key
 from spa_mj.signals import DISTURBANCES, Disturbance, DisturbanceConfig
 from spa_mj.surface import ErrorSurface
 
@@ -125,9 +126,17 @@ def test_registry_basics():
 
 
 def test_builtin_kinds_and_unknown_kinds_raise():
-    assert CONTROLLERS.kinds() == ("spa", "full_rbf", "ideal", "lqr", "pid")
-    assert DISTURBANCES.kinds() == ("none", "sine", "step", "noise")
+    """The kinds are whatever the registries hold (a new kind needs no edit here): each is
+    unique, registered under its config's own default kind, and the scenario's defaults
+    (the paper's SPA controller and sine disturbance) are among them, the default listed first."""
     sc = load_scenario(None)
+    for registry, default in ((CONTROLLERS, sc.controller.kind), (DISTURBANCES, sc.disturbance.kind)):
+        kinds = registry.kinds()
+        assert len(set(kinds)) == len(kinds) and default in kinds
+        for kind in kinds:
+            assert registry.get(kind).config().kind == kind
+    assert CONTROLLERS.kinds()[0] == sc.controller.kind == "spa"
+    assert "toy_pd" not in CONTROLLERS.kinds() and "toy_const" not in DISTURBANCES.kinds()
     # a scenario whose kind is not registered: assembly refuses instead of guessing
     bogus_ctrl = sc.replace(controller=ToyPDConfig())
     with pytest.raises(UnknownKind, match="controller.kind must be one of .*'toy_pd'"):
@@ -150,7 +159,11 @@ def test_toy_kinds_load_with_their_own_keys(toy_kinds, tmp_path):
     # the toy's keys belong to it only, and other kinds' keys are foreign to it
     with pytest.raises(ScenarioError, match=r"unknown key 'controller.eps' for controller.kind = 'toy_pd'"):
         load_scenario(f, ["controller.eps=0.1"])
-    with pytest.raises(ScenarioError, match=r"'controller.kd' for controller.kind = 'spa'.*'pid', 'toy_pd'"):
+    # the message names every kind that has the key, in registration order (toy_pd the last)
+    owners = [k for k in CONTROLLERS.kinds() if "kd" in {f.name for f in keys_of(CONTROLLERS.get(k).config)}]
+    assert owners[-1] == "toy_pd" and len(owners) >= 2  # pid has kd too
+    listed = re.escape(", ".join(f"'{k}'" for k in owners))
+    with pytest.raises(ScenarioError, match=rf"'controller.kd' for controller.kind = 'spa'.* {listed}\)$"):
         load_scenario(None, ["controller.kd=0.1"])
     with pytest.raises(ScenarioError, match=r"controller.kp must be in \[0, 1000\], got 1001"):
         load_scenario(f, ["controller.kp=1001"])

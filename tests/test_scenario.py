@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from spa_mj.scenario import (
     scenario_from_dict,
     to_toml,
 )
+from spa_mj import docgen
 from spa_mj.scenario.docs import markdown
 from spa_mj.schema import Boolean, Choice, Either, Integer, ListOf, Real, is_subsection, keys_of
 from spa_mj.signals import DISTURBANCES
@@ -381,9 +383,13 @@ def test_messages_name_where_the_value_came_from(tmp_path):
 
 
 def test_docs_scenario_md_is_generated_from_the_fields():
+    """Every generated doc (spa_mj.docgen, docs/scenario.md among them) is in sync."""
+    root = Path(DOCS).resolve().parents[1]
+    gen = docgen.GENERATORS["scenario"]
+    assert (gen.path, gen.section) == ("docs/scenario.md", False) and gen.text() == markdown()
+    assert docgen.out_of_date(root) == [], "regenerate: spa-mj docs"
     with open(DOCS, encoding="utf-8") as fh:
         on_disk = fh.read()
-    assert on_disk == markdown(), "regenerate: python -m spa_mj.scenario.docs > docs/scenario.md"
     for name, f in SECTIONS.items():
         assert f"## [{name}]" in on_disk
     for registry in (CONTROLLERS, DISTURBANCES):

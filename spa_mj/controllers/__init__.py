@@ -3,8 +3,14 @@
 Each module defines a controller, its config dataclass and its factory, and
 registers them in :data:`CONTROLLERS` (``controller.kind`` -> config,
 factory). Adding a controller is one new module ending in
-``CONTROLLERS.register(kind, Config, factory)``, imported here (or by the
-user before the scenario is loaded).
+``CONTROLLERS.register(kind, Config, factory)`` and one line here, after the
+shipped kinds' imports (or an import by the user before the scenario is
+loaded); docs/extending.md walks through it::
+
+    from .pd import PDConfig as PDConfig, PDController as PDController
+
+The redundant aliases re-export the names, so the line needs no ``__all__``
+entry for ``ruff`` (F401). Then ``spa-mj docs`` regenerates docs/scenario.md.
 """
 
 from .base import CONTROLLERS, Controller, ControllerConfig

@@ -4,7 +4,7 @@ Every key is optional and defaults to the paper's value; an unknown key, a
 key of another kind, a wrong type, an out-of-range value or a work limit
 raises :class:`ScenarioError`, whose one-line message names the file (or
 ``--set KEY``) and the dotted key. docs/scenario.md lists every key; it is
-generated from the field declarations by ``python -m spa_mj.scenario.docs``.
+generated from the field declarations by ``spa-mj docs`` (:mod:`spa_mj.docgen`).
 """
 
 from __future__ import annotations
