@@ -91,6 +91,7 @@ def test_lqr_tracks_the_sine():
     assert compute_metrics(r, 10.0)["rms_error_ss"] < 0.05
 
 
+@pytest.mark.slow
 def test_default_tolerances_converge_metrics(run1_engaged):
     """Every metric at the default tolerances is within 0.1% of a 100x tighter run."""
     a, r = run1_engaged
@@ -190,6 +191,7 @@ def test_backlash_keeps_the_loop_honest():
     assert compute_metrics(rb, 2.0)["rms_error_ss"] < 0.05
 
 
+@pytest.mark.slow
 def test_eps_cancels_under_the_engaged_preset():
     """With σ from α(0), the scaled input s/(ε σ6) = s b/|s(0)| does not depend on ε, and ε
     enters SPA only through α (docs/equations.md §6): two ε give the same run."""
@@ -204,6 +206,7 @@ def test_eps_cancels_under_the_engaged_preset():
     assert np.max(np.abs(rc.x[:, 0] - rd.x[:, 0])) > 1e-4
 
 
+@pytest.mark.slow
 def test_transient_torque_spike_is_hidden_by_the_record_grid():
     """Run 1's transient holds a torque spike two orders above what the 1 ms grid shows
     (measured: 325 N m near t = 0.156 s on a 1 µs grid, 1.85 N m on the 1 ms grid)."""
@@ -267,7 +270,7 @@ def test_peak_abs_u_is_over_the_accepted_steps_only(overrides):
     ("controller.kind=lqr",),
     ("controller.kind=pid", "sim.x0=[0,0,0,0]"),
     ("controller.rbf.input_scale=literal",),
-    ("controller.kind=full_rbf", "controller.rbf.input_scale=auto"),
+    pytest.param(("controller.kind=full_rbf", "controller.rbf.input_scale=auto"), marks=pytest.mark.slow),
     ("controller.kind=lqr", "disturbance.kind=step", "disturbance.t_start=0.5005"),
     ("controller.kind=pid", "controller.kp=-50", "controller.kd=0", "controller.ki=0",
      "sim.divergence_bound=100", "disturbance.kind=none"),

@@ -57,6 +57,7 @@ def _same(a, b):
         assert a.extra.get(k) == b.extra.get(k), k
 
 
+@pytest.mark.slow  # 8 points run twice (18 s at load 6.5); the fast tier keeps the shorter batch tests below
 @pytest.mark.parametrize("driver", ["threads", "batch"])
 def test_batched_points_bit_identical_to_runs_alone(driver):
     scs = [sc(*p) for p in POINTS] + [sc('sim.callbacks="python"', "plant.k=10.0"), sc(engine="analytic")]
@@ -164,6 +165,7 @@ base = "{base}"
 """
 
 
+@pytest.mark.slow
 def test_sweep_threads_executor_matches_process_executor(tmp_path):
     f = tmp_path / "study.toml"
     f.write_text(SWEEP.format(base=RUN1), encoding="utf-8")
@@ -182,6 +184,7 @@ def test_sweep_threads_executor_matches_process_executor(tmp_path):
         assert doc.get("callbacks") == ("native" if doc["engine"] == "mujoco" else None)
 
 
+@pytest.mark.slow
 def test_points_step_on_mujoco_batch(monkeypatch):
     """The wave's points are stepped by mujoco.batch.Batch on the asked threads: every mj_step
     of every point goes through Batch.step; models of different MjData sizes in one hook group

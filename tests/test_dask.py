@@ -173,6 +173,7 @@ def test_dask_cluster_gives_the_process_executors_numbers(dask_cluster, tmp_path
         assert man["kind"] == "run" and "metrics.json" in man["files"]
 
 
+@pytest.mark.slow
 def test_a_killed_worker_has_its_point_run_again(dask_cluster, tmp_path):
     """kill -9 of the worker process running a point: the scheduler hands the point to
     a worker again, the study completes with the same numbers as the process executor."""
@@ -206,6 +207,7 @@ def test_a_killed_worker_has_its_point_run_again(dask_cluster, tmp_path):
     _no_temporaries(tmp_path / "d", tmp_path / "d" / "runs")
 
 
+@pytest.mark.slow
 def test_local_cluster_and_a_point_whose_worker_dies_for_good(tmp_path, monkeypatch):
     """Without --scheduler a LocalCluster of --workers processes runs the points; with
     no retry allowed, a point whose worker is killed is recorded as failed (its folder

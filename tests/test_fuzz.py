@@ -277,6 +277,7 @@ def _leftovers(root: Path, cwd: Path) -> list[str]:
     return found + ([str(cwd / "MUJOCO_LOG.TXT")] if (cwd / "MUJOCO_LOG.TXT").exists() else [])
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore")
 def test_fuzz_cli_never_gives_a_traceback(tmp_path, monkeypatch, capsys):
     rng = random.Random(SEED)

@@ -375,6 +375,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "spa_mj.cli", "linearize", *args], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_json_only_stdout():
     r = _cli("--json")
     assert r.returncode == 0, r.stderr
@@ -382,6 +383,7 @@ def test_cli_json_only_stdout():
     assert d["max_rel_error"]["mujoco"] < 1e-8
 
 
+@pytest.mark.slow  # a subprocess each; the same refusal in process: test_cli.py, test_linearize.py above
 @pytest.mark.parametrize("how", ["set", "file"])
 def test_cli_refuses_non_hurwitz(how, tmp_path):
     if how == "set":
@@ -466,6 +468,7 @@ def test_docs_mention_every_key(paper_rep, tmp_path):
         assert not missing, f"keys not described in docs/linearize.md: {missing}"
 
 
+@pytest.mark.slow
 def test_main_writes_a_linearize_results_folder(tmp_path, capsys):
     from spa_mj.results import read_manifest
 
@@ -518,6 +521,7 @@ def test_linearize_never_asks_for_engine_support(monkeypatch, capsys):
     assert any("Coulomb friction" in c for c in json.loads(capsys.readouterr().out)["caveats"])
 
 
+@pytest.mark.slow
 def test_cli_linearize_accepts_friction_on_the_default_engine():
     r = _cli("--set", "plant.drive_friction=0.01")
     assert r.returncode == 0, r.stderr

@@ -271,6 +271,7 @@ def test_missing_required_option_is_one_line(capsys):
 # ------------------------------------------------------------ the output folder
 
 
+@pytest.mark.slow
 def test_out_folder_holds_margin_json_and_complete_runs(tmp_path, capsys):
     sets, r = _lqr_disturbance_case()
     out = tmp_path / "m"

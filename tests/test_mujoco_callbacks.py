@@ -52,6 +52,7 @@ def _short():
     return sc_of(t_final=0.05)
 
 
+@pytest.mark.slow
 def test_exception_in_callback_restores_and_next_run_equals_fresh_process(tmp_path):
     sentinel = lambda m, d: None  # noqa: E731  a previous (foreign) control callback
     mujoco.set_mjcb_control(sentinel)

@@ -216,7 +216,7 @@ def test_convergence_order_spa():
     assert 3.8 < p_rk4 < 4.2  # measured 3.899
 
 
-@pytest.mark.parametrize("on", ["drive", "load"])
+@pytest.mark.parametrize("on", [pytest.param("drive", marks=pytest.mark.slow), "load"])
 def test_time_varying_disturbance_at_rk4_stages(on):
     """A disturbance frozen per step would make RK4 first order."""
     sc = sc_of(kind_set("ideal"), "disturbance.frequency=40.0", "disturbance.amplitude=2.0",
@@ -256,7 +256,7 @@ def _sampled(sc, period):
     return E.simulate(assemble(sc.replace(sim=sim)))
 
 
-@pytest.mark.parametrize("kind", ["ideal", "lqr"])
+@pytest.mark.parametrize("kind", ["ideal", pytest.param("lqr", marks=pytest.mark.slow)])
 def test_sampled_small_period_is_first_order(kind):
     sc = sc_of(kind_set(kind), t_final=1.0)
     cont = mj(sc, "Euler")
@@ -331,6 +331,7 @@ def test_backlash_parity_rk4():
     assert err < 1e-6
 
 
+@pytest.mark.slow
 def test_cli_simulate_writes_model_xml(tmp_path):
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "spa_mj.cli", "simulate", RUN1, "--engine", "mujoco",

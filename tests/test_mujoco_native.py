@@ -56,9 +56,13 @@ def run(*overrides, **kw):
 # ------------------------------------------------------------ native == python
 
 
-@pytest.mark.parametrize("mode", ["continuous", "sampled"])
-@pytest.mark.parametrize("integrator", ["Euler", "implicitfast", pytest.param("RK4", marks=pytest.mark.slow)])
-@pytest.mark.parametrize("kind", list(KINDS))
+#: One case in the fast tier (tests/test_native.py checks every kind on shorter runs there).
+FAST_1S = ("spa", "Euler", "sampled")
+
+
+@pytest.mark.parametrize("kind, integrator, mode", [
+    pytest.param(k, i, m, marks=() if (k, i, m) == FAST_1S else pytest.mark.slow)
+    for k in KINDS for i in ("Euler", "implicitfast", "RK4") for m in ("continuous", "sampled")])
 def test_native_matches_python_over_1s(kind, integrator, mode):
     """max |Δx| <= 1e-12 rad over 1 s (sampled: hold period 1e-4 s = 10 steps); the same
     tape of z and u, and the same stage peak |u| (the same evaluations on both paths)."""

@@ -10,6 +10,7 @@ from spa_mj import cli
 from spa_mj.reproduce import RUNS
 
 
+@pytest.mark.slow
 def test_reproduce_quick_writes_report(tmp_path, capsys):
     out = tmp_path / "rep"
     assert cli.main(["reproduce", "--quick", "--no-plots", "--out", str(out)]) == 0
@@ -63,6 +64,7 @@ def _check_fixed_scale(out, summary, by):
     assert len(eps_claim) == 1 and "disengages" in eps_claim[0]["measured"] and "ε = 0.001" in eps_claim[0]["measured"]
 
 
+@pytest.mark.slow
 def test_reproduce_survives_a_diverged_run(tmp_path, monkeypatch, capsys):
     """A run that diverges (here at t = 0: x0 = 0.5 rad beyond a 0.1 bound) is a result:
     the folder is complete, the report marks it and says which claims it leaves

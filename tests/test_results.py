@@ -350,6 +350,7 @@ print(json.dumps(res), flush=True)
 """
 
 
+@pytest.mark.slow
 def test_two_processes_racing_for_one_out(tmp_path):
     """2 x 20 publishes of the same --out at once: every run either wins (exit 0) or
     gets exactly one clean line (exit 2); no temporary is left and the folder is a

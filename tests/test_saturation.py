@@ -83,7 +83,7 @@ def test_torque_limit_key_is_validated():
 # ------------------------------------------------------------ engine parity
 
 
-@pytest.mark.parametrize("kind, limit", [("spa", 5.0), ("lqr", 2.0)])
+@pytest.mark.parametrize("kind, limit", [pytest.param("spa", 5.0, marks=pytest.mark.slow), ("lqr", 2.0)])
 def test_engines_agree_saturated_as_unsaturated(kind, limit):
     """1 s of run 1: the saturated runs agree within the RK4 parity bound (1e-5 rad on x1), the
     motor is at its limit for part of the run, and the limit changes the trajectory by far more

@@ -121,6 +121,7 @@ def random_raw(rng) -> dict:
     return raw
 
 
+@pytest.mark.slow
 def test_random_scenarios_round_trip(tmp_path):
     rng = np.random.default_rng(20240607)
     kinds_seen = set()

@@ -33,6 +33,7 @@ def _check(*overrides):
     return a, record, extra["step_check"]
 
 
+@pytest.mark.slow
 def test_converged_analytic_run():
     """Run 1 at rtol 1e-8 against rtol 1e-10: the steady metrics agree to far below 1 %
     (the refined run changes them by the order of the tolerances)."""
@@ -47,6 +48,7 @@ def test_converged_analytic_run():
     np.testing.assert_array_equal(record.x, plain.x)
 
 
+@pytest.mark.slow
 def test_no_step_check_runs_once_and_adds_nothing():
     a = assemble(scenario(*RUN1))
     record, extra = stepcheck.run(a)
@@ -78,6 +80,7 @@ def test_unconverged_mujoco_run_is_flagged():
     assert abs(mujoco - analytic) / analytic > 0.1
 
 
+@pytest.mark.slow
 def test_converged_mujoco_run_passes():
     """Euler at h = 1e-5 s (about 2 s of stepping with native callbacks)."""
     _, _, doc = _check(*EULER, "sim.timestep=1e-5")
@@ -141,6 +144,7 @@ def test_cli_warns_in_one_line_and_writes_step_check(tmp_path, capsys):
     assert sc["converged"] is False and sc["rel_change"]["rms_error_ss"] > 0.1
 
 
+@pytest.mark.slow
 def test_cli_is_quiet_when_converged_and_without_the_check(tmp_path, capsys):
     import math
     import time

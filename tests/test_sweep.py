@@ -176,6 +176,7 @@ def test_equal_points_run_once(tmp_path, monkeypatch):
     assert [r["index"] for r in rows] == [0, 1]
 
 
+@pytest.mark.slow
 def test_process_executor_equals_serial(tmp_path):
     f = _write(tmp_path, SHORT + '[grid]\n"plant.k" = [8.0, 9.0]\n')
     serial = run_sweep(f, tmp_path / "a", executor="serial", **QUIET)
@@ -242,6 +243,7 @@ def test_whole_section_values_give_each_controller_its_own_keys(tmp_path):
         load_sweep(bad)
 
 
+@pytest.mark.slow
 def test_a_sweep_killed_mid_study_resumes_and_cleans_up(tmp_path):
     """kill -9 of a sweep after its first point: the completed point is kept and
     resumed, the dead point's temporary and the claims are cleaned by the next run."""
@@ -368,6 +370,7 @@ def test_summary_holds_points_and_their_statistics(tmp_path):
     assert all(7.0 <= r["plant.k"] <= 9.0 for r in rows)
 
 
+@pytest.mark.slow
 def test_plots_write_the_study_figures_into_the_manifest(tmp_path):
     import spa_mj.studyplots  # noqa: F401  (a plain import: this project's module must import)
 
@@ -400,6 +403,7 @@ def test_stale_temporaries_of_a_killed_run_are_removed_at_the_next_start(tmp_pat
     assert [q.name for d in (tmp_path, out, out / "runs") for q in d.iterdir() if q.name.startswith(".")] == []
 
 
+@pytest.mark.slow
 def test_a_second_sweep_into_the_same_study_at_once_is_refused(tmp_path):
     """Two processes: while one sweep runs, a second into the same folder exits 2 at
     once with one line; the first, stopped by SIGTERM, leaves no temporaries."""

@@ -54,6 +54,7 @@ def _rows(folder):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_linear_loop_optimum_and_best_toml_reproduces(tmp_path, capsys):
     """x0 = 0, d = 0, a linear plant and PID: e scales with the reference amplitude A, so
     rms(A)/A is the same for every trial and the best trial is the smallest A sampled.
@@ -81,6 +82,7 @@ def test_linear_loop_optimum_and_best_toml_reproduces(tmp_path, capsys):
         assert (out / name).stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_resume_adds_trials_and_equals_one_invocation(tmp_path, capsys):
     """3 trials then 3 more (workers 1) list the same trials.csv as 6 at once; the second
     invocation adds to the first (its rows unchanged)."""
@@ -101,6 +103,7 @@ def test_resume_adds_trials_and_equals_one_invocation(tmp_path, capsys):
             assert r["value"] == "inf"
 
 
+@pytest.mark.slow
 def test_two_workers_deterministic(tmp_path, capsys):
     """A batch of 2 trials evaluated in 2 processes, told in trial order: the same trials.csv
     twice, and the same as the batches run serially in this process (one BLAS thread per run)."""
@@ -215,6 +218,7 @@ def test_element_parameter_and_runs_cap(tmp_path, capsys):
     assert "runs, more than the limit" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_trial_left_running_is_finished_next_time(tmp_path, capsys):
     """A trial asked but never told (an interrupted invocation) is evaluated with its recorded
     values at the start of the next invocation, and counts beside the new ones."""
