@@ -115,6 +115,15 @@ def default_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
+def _is_checkout(root: Path) -> bool:
+    """Whether ``root`` is a source checkout of this project: docs/ and its pyproject.toml."""
+    try:
+        meta = (root / "pyproject.toml").read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return False
+    return (root / "docs").is_dir() and 'name = "spa_mj"' in meta
+
+
 def _section_span(lines: list[str], gen: Generator) -> tuple[int, int]:
     """Indices of the begin and end marker lines of ``gen``'s section."""
     begin, end = begin_marker(gen.name), end_marker(gen.name)
@@ -238,11 +247,15 @@ def _refuse(message: str) -> int:
 
 def run(args) -> int:
     """``spa-mj docs [--check] [--root DIR]``; returns the exit status (0; 1 out of date; 2 bad input)."""
-    root = Path(args.root) if args.root else default_root()
-    if not (root / "docs").is_dir():
-        where = "--root" if args.root else "this package's folder"
-        return _refuse(f"{where} {root} has no docs/ folder: run spa-mj docs in a source checkout, "
-                       "or pass --root DIR")
+    if args.root:
+        root = Path(args.root)
+        if not (root / "docs").is_dir():
+            return _refuse(f"--root {root} has no docs/ folder")
+    else:  # an installed wheel has no docs to write
+        root = default_root()
+        if not _is_checkout(root):
+            return _refuse(f"{root} is not a source checkout of spa_mj (no docs/ and pyproject.toml): "
+                           "run spa-mj docs from a checkout, or pass --root DIR")
     try:
         if args.check:
             problems = out_of_date(root)

@@ -142,3 +142,18 @@ def test_the_repository_is_in_sync_with_the_registered_generators(capsys):
     assert "scenario" in docgen.GENERATORS
     assert cli.main(["docs", "--check"]) == 0, capsys.readouterr().out
     assert capsys.readouterr().out.startswith("generated docs up to date")
+
+
+def test_outside_a_source_checkout_docs_refuses_without_root(gens, tmp_path, monkeypatch, capsys):
+    """An installed package (no pyproject.toml of spa_mj above it) has no docs to write, even
+    when a docs/ folder happens to sit there: exit 2, one line, nothing written."""
+    site = tmp_path / "site-packages"
+    (site / "docs").mkdir(parents=True)
+    (site / "pyproject.toml").write_text('[project]\nname = "other"\n', encoding="utf-8")
+    docgen.register("keys", "docs/keys.md", lambda: "new\n")
+    monkeypatch.setattr(docgen, "default_root", lambda: site)
+    for argv in (["docs"], ["docs", "--check"]):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "is not a source checkout of spa_mj" in err[0] and "--root" in err[0]
+    assert _listing(site) == ["docs", "pyproject.toml"]
