@@ -116,6 +116,7 @@ MODULE_COMMANDS = {
     "margin": ("spa_mj.studies.margin_command", "find the largest value of a key for which a metric stays within a limit"),
     "tune": ("spa_mj.studies.tune", "tune a controller's parameters with Optuna under one trial budget"),
     "report": ("spa_mj.report", "write one self-contained HTML page (report.html) of a results folder"),
+    "docs": ("spa_mj.docgen", "write the generated docs (docs/scenario.md, ...); --check lists those out of date"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit

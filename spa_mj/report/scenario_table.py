@@ -2,7 +2,7 @@
 
 The walk over the keys is the one that generates docs/scenario.md
 (:mod:`spa_mj.scenario.docs`): the sections of :data:`spa_mj.scenario.SECTIONS`,
-their key fields (:func:`spa_mj.schema.keys_of`) and nested tables. The
+their key fields (:func:`spa_mj.infra.schema.keys_of`) and nested tables. The
 default of a key is the field's default; for ``[controller]`` and
 ``[disturbance]`` that of the run's kind (the ``kind`` key's own default is
 the default kind); for ``[nominal]`` the run's own
