@@ -143,8 +143,9 @@ def test_run_report_lists_status_metrics_scenario_and_provenance(folders, capsys
     text = _page(page)
     _self_contained(text)
     assert REPORT in _manifest(run)["files"]
-    assert 'status: <span class="badge s-na">n/a</span>' in text  # metrics.json has no status yet
     metrics = json.loads((run / "metrics.json").read_text(encoding="utf-8"))
+    assert f'status: <span class="badge s-ok">{metrics["status"]}</span>' in text and metrics["status"] == "ok"
+    assert "refinements" in text and "timestep_used" in text  # the numerics block
     # every key metric with its value and unit
     for key, unit in (("rms_error_ss", "rad"), ("iae", "rad s"), ("max_abs_u", "N m"), ("peak_abs_u", "N m")):
         row = re.search(rf"<code>{key}</code></td><td>[^<]*</td><td[^>]*>([^<]*)</td><td>([^<]*)</td>", text)
@@ -369,7 +370,7 @@ def test_folder_of_nested_results_folders(tmp_path, folders):
     assert '<a href="#r-0">validate_paper/run1/analytic</a>' in text and "too_deep" not in text
     assert text.count('class="point"') == 1  # the study's points stay on the study's page
     assert '<a href="validate_paper/margins/analytic/study/report.html">' in text
-    assert "points 4, ok 2, diverged 2, failed 0" in text
+    assert "points 4, ok 2, lost_track 2, diverged 0, unresolved 0, failed 0" in text
 
 
 # -------------------------------------------------------------- bad input

@@ -15,6 +15,7 @@ from pathlib import Path
 from spa_mj.report.figures import png_file_figure
 from spa_mj.report.html import BAD_STATUSES, badge, cell, esc, kv_table, pre, table, value
 from spa_mj.report.run_page import point_html, read_json
+from spa_mj.run.outputs import STATUSES
 from spa_mj.report.units import POINT_METRICS, unit_of
 
 __all__ = ["sweep_sections", "collection_sections", "href", "run_folders", "nested_outputs", "points_block", "MAX_DEPTH"]
@@ -82,10 +83,10 @@ def _stats_html(stats: dict, metrics) -> str:
             mrows = []
             for val, s in by.items():
                 rms = s.get("rms_error_ss") if isinstance(s.get("rms_error_ss"), dict) else {}
-                mrows.append((cell(None, raw=esc(val)), s.get("points"), s.get("ok"), s.get("diverged"),
-                              s.get("failed"), s.get("divergence_rate"), rms.get("mean"), rms.get("cvar95")))
+                mrows.append((cell(None, raw=esc(val)), s.get("points"), *(s.get(k) for k in STATUSES),
+                              s.get("divergence_rate"), rms.get("mean"), rms.get("cvar95")))
             parts += [f"<h3>by <code>{esc(key)}</code></h3>\n",
-                      table(("value", "points", "ok", "diverged", "failed", "divergence rate",
+                      table(("value", "points", *STATUSES, "divergence rate",
                              "rms_error_ss mean (rad)", "rms_error_ss CVaR95 (rad)"), mrows, sortable=True)]
     return "".join(parts)
 
@@ -99,7 +100,7 @@ def points_block(entries: list[dict], keys: list[str], page_dir: Path, table_id:
     rows, cls, sections = [], [], []
     for e in entries:
         r, m = e["row"], e["metrics"] if isinstance(e["metrics"], dict) else {}
-        status = m.get("status") or r.get("status")
+        status = r.get("status") or m.get("status")
         link = "#" + e["anchor"]
         first = cell(r.get("index"), link=link) if "index" in r else cell(None, link=link, raw=esc(e["label"]))
         rows.append([first, *(r.get(k) for k in keys), cell(None, raw=badge(status)),
@@ -232,7 +233,7 @@ def collection_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, st
             link = href(report if report.is_file() else f, page_dir)
             st = read_json(f / "summary.json")
             st = st.get("stats") if isinstance(st, dict) and isinstance(st.get("stats"), dict) else {}
-            counts = ", ".join(f"{k} {st[k]}" for k in ("points", "ok", "diverged", "failed") if k in st)
+            counts = ", ".join(f"{k} {st[k]}" for k in ("points", *STATUSES) if k in st)
             others.append([cell(None, link=link, raw=esc(f.relative_to(folder).as_posix())), kind, counts])
     for i, f in enumerate(f for f, kind in outputs if kind == "run"):
         m = read_json(f / "metrics.json")
