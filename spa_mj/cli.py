@@ -16,6 +16,7 @@ import threading
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering (spa-mj render, model.png); read when mujoco is imported
 
 __all__ = ["main", "MAX_WORKERS", "int_range"]
 
@@ -133,6 +134,7 @@ def _parser() -> argparse.ArgumentParser:
 MODULE_COMMANDS = {
     "margin": ("spa_mj.margin", "find the largest value of a key for which a metric stays within a limit"),
     "tune": ("spa_mj.tune", "tune a controller's parameters with Optuna under one trial budget"),
+    "render": ("spa_mj.render", "render a recorded run as a video of the drive (MuJoCo's offscreen renderer)"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit

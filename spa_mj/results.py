@@ -80,7 +80,9 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     ``u_cmd`` the commanded one, ``x`` the true state, ``x_measured`` what the
     controller measured), ``scenario.toml``; ``model.xml``
     for MuJoCo runs; ``MUJOCO_LOG.TXT`` when MuJoCo wrote warnings; the
-    figures unless ``plots`` is False.
+    figures unless ``plots`` is False, for MuJoCo runs with the drive's still
+    ``model.png`` (:func:`spa_mj.render.write_still`; when it cannot be drawn,
+    e.g. without a GL backend, ``metrics.json`` says why in ``model_png_skipped``).
 
     Returns
     -------
@@ -92,6 +94,12 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     folder = Path(folder)
     folder.mkdir(exist_ok=True)
     doc = metrics_document(record, scenario, extra_metrics)
+    if plots and record.engine == "mujoco":  # the drive's still; without a GL backend the reason is recorded
+        from .render import write_still
+
+        skipped = write_still(record, scenario, folder / "model.png")
+        if skipped is not None:
+            doc["model_png_skipped"] = skipped
     (folder / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     with open(folder / "trajectory.npz", "wb") as fh:
         np.savez(fh, t=record.t, x=record.x, xd=record.xd, u=record.u, s=record.s,
