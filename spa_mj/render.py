@@ -391,9 +391,14 @@ def _write_animation(path: Path, kind: str, images, fps: int) -> int:
     for img in images:
         pic = Image.fromarray(img)
         pics.append(pic.quantize(colors=128, method=Image.Quantize.MEDIANCUT) if kind == "gif" else pic)
-    duration = 1000.0 / fps
+    # GIF frame delays are whole centiseconds (WebP's whole ms): rounded cumulatively, so that frame k
+    # still starts at k/fps to within one tick and the clip lasts duration x fps frames' worth
+    tick = 10 if kind == "gif" else 1
+    ends = [round(1000.0 * k / fps / tick) * tick for k in range(len(pics) + 1)]
+    durations = [b - a for a, b in zip(ends, ends[1:])]
     extra = {"lossless": False, "quality": 80} if kind == "webp" else {"optimize": False, "disposal": 1}
-    pics[0].save(path, format=kind.upper(), save_all=True, append_images=pics[1:], duration=duration, loop=0, **extra)
+    pics[0].save(path, format=kind.upper(), save_all=True, append_images=pics[1:], duration=durations, loop=0,
+                 **extra)
     return len(pics)
 
 

@@ -246,6 +246,12 @@ def test_frame_count_is_duration_times_fps(run_dir, tmp_path, ext, fps):
         with Image.open(out) as im:
             n = im.n_frames
             assert im.size == (160, 120)
+            total = 0
+            for k in range(n):  # the delays add up to the clip's duration (to one GIF tick)
+                im.seek(k)
+                im.load()
+                total += im.info["duration"]
+        assert total == pytest.approx(1000.0 * n / fps, abs=10)
     assert n == expected == round(3.0 * fps)
     assert f"({expected} frames" in p.stdout and _leftovers(tmp_path) == []
 
