@@ -16,6 +16,14 @@
 
   Inertias are explicit (inertiafromgeom="false"): the geoms are visual only and
   carry no mass, so the compiled mass matrix is exactly diag(Jd, Jl).
+
+  The picture (docs/render.md): the drive disk with the sun gear, a planetary gear
+  stage (ratio gr: the carrier turns at theta1/gr), the claw coupling of the
+  backlash, the torsion bar (the spring) and the load disk; the camera `side` and
+  the lights. Everything that moves besides the two disks is a mocap body (no
+  joint, no mass, posed by spa_mj.render from the recorded state only): the
+  dynamics is that of the two hinged bodies alone, bit for bit
+  (tests/test_render.py runs the model with its visuals stripped).
   Gravity is off and contacts are disabled; autoreset is disabled so that a
   diverging run is reported (spa_mj.engines.mujoco), not silently restarted.
 
