@@ -275,7 +275,7 @@ from spa_mj import render as R
 replay = R.load_replay(sys.argv[1])
 m = R.visual_model(replay.scenario.plant.model, 240, 240)
 d = mujoco.MjData(m)
-poser = R._Poser(m, replay.scenario.plant.model.params.gr, replay.scenario.plant.model.backlash)
+poser = R.Poser(m, replay.scenario.plant.model.params.gr, replay.scenario.plant.model.backlash)
 r = mujoco.Renderer(m, 240, 240)
 cam = mujoco.MjvCamera(); cam.type = mujoco.mjtCamera.mjCAMERA_FREE
 cam.lookat[:] = [0, 0, 0.3]; cam.distance = 0.6; cam.elevation = -90.0; cam.azimuth = 90.0
