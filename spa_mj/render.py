@@ -18,6 +18,7 @@ import math
 import os
 import secrets
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +42,11 @@ MAX_FRAMES = 20000
 MAX_ANIMATION_BYTES = 300_000_000
 """GIF and WebP are assembled in memory: frames x width x height x (1 byte a pixel for GIF's palette,
 3 for WebP's RGB) at most this."""
+
+
+GL_BACKENDS = ("", "egl", "osmesa", "glfw", "glx", "cgl", "wgl", "enable", "enabled", "on", "true", "1",
+               "disable", "disabled", "off", "false", "0")
+"""Values of ``MUJOCO_GL`` that MuJoCo accepts (anything else makes ``import mujoco`` fail)."""
 
 
 class RenderError(ValueError):
@@ -138,8 +144,9 @@ def _open_renderer(m, width: int, height: int):
         return mujoco.Renderer(m, height=height, width=width)
     except Exception as exc:  # MuJoCo's GL backends raise ImportError, OSError, RuntimeError, GLError ...
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        backend = os.environ.get("MUJOCO_GL") or "default"
-        raise RenderError(f"no OpenGL backend could start (MUJOCO_GL={backend}): {text[:200]}; "
+        backend = os.environ.get("MUJOCO_GL")
+        which = f"MUJOCO_GL={backend}" if backend else "MUJOCO_GL unset: MuJoCo's default, GLFW, needs a display"
+        raise RenderError(f"no OpenGL backend could start ({which}): {text[:200]}; "
                           "install EGL (Debian: libegl1 libgl1-mesa-dri) or set MUJOCO_GL (docs/render.md)") from None
 
 
@@ -278,7 +285,13 @@ def write_still(record, scenario, path: str | Path, width: int = 640, height: in
         if len(t) == 0:
             return "no finite sample to draw"
         replay = Replay(t, x, e, u, scenario)
-        _, _, img = next(frames(replay, 1, width, height, overlay=True, times=[t[-1]]))
+        with warnings.catch_warnings():  # e.g. GLFW's warnings on a machine without a display: the reason is returned
+            warnings.simplefilter("ignore")
+            gen = frames(replay, 1, width, height, overlay=True, times=[t[-1]])
+            try:
+                _, _, img = next(gen)
+            finally:
+                gen.close()  # the renderer and its GL context, now
         from PIL import Image
 
         tmp = _tmp_name(path)
@@ -358,6 +371,9 @@ def run(args) -> int:
     from .folders import OutFolderError
 
     try:
+        gl = os.environ.get("MUJOCO_GL", "").lower().strip()
+        if gl not in GL_BACKENDS:
+            raise RenderError(f"MUJOCO_GL={gl[:40]!r} is not a MuJoCo GL backend; use one of egl, osmesa, glfw")
         run_dir = Path(args.run)
         replay = load_replay(run_dir)
         out = Path(args.out) if args.out else run_dir / "drive.mp4"
@@ -371,7 +387,10 @@ def run(args) -> int:
             for _, _, img in images:
                 yield img
 
-        written = write_video(out, all_images(), args.fps, args.width, args.height)
+        try:
+            written = write_video(out, all_images(), args.fps, args.width, args.height)
+        finally:
+            images.close()
         _list_in_manifest(out, run_dir)
     except (RenderError, OutFolderError, EngineError) as exc:
         from .cli import _line

@@ -313,6 +313,11 @@ def test_no_gl_backend_is_refused_in_one_line(run_dir, tmp_path):
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
+def test_an_unknown_gl_backend_is_refused_in_one_line(run_dir, tmp_path):
+    err = _one_line_exit_2(spa("render", run_dir, "--out", tmp_path / "x.gif", env={"MUJOCO_GL": "vulkan"}))
+    assert "MUJOCO_GL='vulkan'" in err and list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("args, words", [
     (["{missing}"], "no such results folder"),
     (["{tmp}"], "holds no trajectory.npz"),
