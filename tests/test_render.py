@@ -375,8 +375,15 @@ def test_without_gl_the_folder_is_written_and_the_skip_recorded(tmp_path):
         sorted(json.loads((out / "manifest.json").read_text())["files"])
 
 
-def test_analytic_folders_get_no_model_png(tmp_path):
+def test_analytic_folders_get_no_model_png_but_replay(tmp_path):
+    """An analytic run's state is the same state: it replays into the model as well."""
     out = tmp_path / "run"
-    p = spa("simulate", RUN1, "--set", "sim.t_final=0.2", "--set", "sim.t_steady=0.1", "--out", out)
+    p = spa("simulate", RUN1, "--set", "sim.t_final=0.5", "--set", "sim.t_steady=0.25", "--out", out)
     assert p.returncode == 0, p.stderr
     assert (out / "tracking.png").exists() and not (out / "model.png").exists()
+    p = spa("render", out, "--out", tmp_path / "a.gif", "--fps", 8, "--width", 96, "--height", 72)
+    assert p.returncode == 0, p.stderr
+    from PIL import Image
+
+    with Image.open(tmp_path / "a.gif") as im:
+        assert im.n_frames == 4
