@@ -16,7 +16,8 @@ import threading
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering (spa-mj render, model.png); read when mujoco is imported
+if sys.platform.startswith("linux"):  # headless rendering (spa-mj render, model.png); read when mujoco is imported
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 __all__ = ["main", "MAX_WORKERS", "int_range"]
 

@@ -81,7 +81,18 @@ def _zquat(a: float) -> np.ndarray:
 
 
 class Poser:
-    """Addresses of the visual bodies of a compiled cmd.xml, and their pose from a state."""
+    """Addresses of the visual bodies of a compiled cmd.xml, and their pose from a state.
+
+    Parameters
+    ----------
+    m : mujoco.MjModel
+        A :func:`visual_model` (its ``geom_rgba`` of the torsion bar and the
+        jaws is rewritten on every :meth:`apply`).
+    gr : float
+        Gear ratio (drive angle over carrier angle).
+    backlash : float
+        Total dead-band width ``b`` of the spring deflection (rad).
+    """
 
     def __init__(self, m, gr: float, backlash: float):
         import mujoco

@@ -6,8 +6,8 @@ The recorded state of a results folder's ``trajectory.npz`` is sampled at
 angles, the gear, the coupling and the torsion bar from the drive's
 kinematics) and rendered by :class:`mujoco.Renderer` from the fixed camera
 ``side``. The GL backend is MuJoCo's choice from ``MUJOCO_GL``, read when
-``mujoco`` is first imported: the command line sets ``MUJOCO_GL=egl`` when it
-is unset. The file type follows ``--out``'s extension: ``.mp4`` (H.264,
+``mujoco`` is first imported: on Linux the command line sets ``MUJOCO_GL=egl``
+when it is unset. The file type follows ``--out``'s extension: ``.mp4`` (H.264,
 through imageio-ffmpeg), ``.gif`` or ``.webp`` (animated, through Pillow).
 docs/render.md describes the command.
 """
