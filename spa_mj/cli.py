@@ -16,6 +16,8 @@ import threading
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+if sys.platform.startswith("linux"):  # headless rendering (spa-mj render, model.png); read when mujoco is imported
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 __all__ = ["main"]
 
@@ -117,6 +119,7 @@ MODULE_COMMANDS = {
     "tune": ("spa_mj.studies.tune", "tune a controller's parameters with Optuna under one trial budget"),
     "report": ("spa_mj.report", "write one self-contained HTML page (report.html) of a results folder"),
     "docs": ("spa_mj.docgen", "write the generated docs (docs/scenario.md, ...); --check lists those out of date"),
+    "render": ("spa_mj.view.render", "render a recorded run as a video of the drive (MuJoCo's offscreen renderer)"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit

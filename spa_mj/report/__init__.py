@@ -20,7 +20,8 @@ import json
 import os
 from pathlib import Path
 
-from spa_mj.infra.folders import _TMP, MANIFEST, OutFolderError, read_manifest, write_text_atomic
+from spa_mj.report.html import display_name
+from spa_mj.infra.folders import MANIFEST, OutFolderError, read_manifest, write_text_atomic
 
 __all__ = ["REPORT", "ReportError", "write_report", "folder_kind", "display_name", "add_arguments", "run"]
 
@@ -56,14 +57,6 @@ def folder_kind(folder: Path) -> str:
         return "collection"
     raise ReportError(f"{folder}: holds no {MANIFEST} and no results folder spa-mj wrote "
                       f"(within {MAX_DEPTH} levels); not a results folder")
-
-
-def display_name(folder: Path) -> str:
-    """The folder's name; for a folder being written (``.NAME.spa-mj-tmp-*``), the NAME it will have."""
-    name = folder.resolve().name
-    if name.startswith(".") and _TMP in name:
-        return name[1:].split(_TMP)[0] or name
-    return name
 
 
 def _sections(kind: str, folder: Path, page_dir: Path):
