@@ -271,7 +271,7 @@ def test_rendered_load_mark_is_where_the_recorded_angle_puts_it(run_dir, tmp_pat
     script = r"""
 import json, sys
 import mujoco, numpy as np
-from spa_mj import render as R
+from spa_mj.view import render as R
 replay = R.load_replay(sys.argv[1])
 m = R.visual_model(replay.scenario.plant.model, 240, 240)
 d = mujoco.MjData(m)
