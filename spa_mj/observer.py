@@ -310,7 +310,12 @@ class Observed(Controller):
         ``inner.n_z + 4``.
     x_hat_slice : slice
         Where ``x̂`` sits in ``z``.
+    native_kernel : str
+        Its compiled counterpart (:mod:`spa_mj.native.observed`): native
+        whenever ``inner`` has a kernel.
     """
+
+    native_kernel = "spa_mj.native.observed:OBSERVED"
 
     def __init__(self, inner: Controller, L, A, B, x_hat0, torque_limit: float | None = None, discrete=None):
         super().__init__(inner.surface)

@@ -184,11 +184,17 @@ class Controller:
         that the record calls ``adaptive`` (φ̂ for SPA, Ŵ for the full network).
     surface : ErrorSurface
         The error function, shared with the record (for ``s`` and ``e``).
+    native_kernel : str or spa_mj.native.NativeSpec or None
+        The compiled counterpart for the MuJoCo engine's native callbacks,
+        or ``"module:attribute"`` naming it (imported on first use); it
+        applies to the class that defines it, not to subclasses. None: the
+        Python callbacks run this controller.
     """
 
     name = "base"
     n_z = 0
     n_adaptive = 0
+    native_kernel = None
 
     def __init__(self, surface):
         self.surface = surface

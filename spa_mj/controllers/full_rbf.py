@@ -25,6 +25,7 @@ class FullRBFController(Controller):
     """
 
     name = "full_rbf"
+    native_kernel = "spa_mj.native.specs:FULL_RBF"  # its compiled counterpart (spa_mj.native)
     n_adaptive = 0  # set per instance to m
 
     def __init__(self, surface, layer, eps, gamma, eta):

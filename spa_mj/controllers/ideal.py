@@ -22,6 +22,7 @@ class IdealController(Controller):
     """
 
     name = "ideal"
+    native_kernel = "spa_mj.native.specs:IDEAL"  # its compiled counterpart (spa_mj.native)
 
     def __init__(self, surface, eps):
         super().__init__(surface)

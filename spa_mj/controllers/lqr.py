@@ -44,6 +44,7 @@ class LQRController(Controller):
     """
 
     name = "lqr"
+    native_kernel = "spa_mj.native.specs:LQR"  # its compiled counterpart (spa_mj.native)
 
     def __init__(self, surface, Q=DEFAULT_Q, R=DEFAULT_R):
         import control  # python-control; only its Riccati solver is used

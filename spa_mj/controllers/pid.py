@@ -40,6 +40,7 @@ class PIDController(Controller):
     """
 
     name = "pid"
+    native_kernel = "spa_mj.native.specs:PID"  # its compiled counterpart (spa_mj.native)
     n_z = 2
     n_adaptive = 0
 

@@ -39,6 +39,7 @@ class SPAController(Controller):
     """
 
     name = "spa"
+    native_kernel = "spa_mj.native.specs:SPA"  # its compiled counterpart (spa_mj.native)
     n_z = 1
     n_adaptive = 1
 

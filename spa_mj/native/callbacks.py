@@ -39,9 +39,9 @@ from numba import carray, cfunc, njit, types
 
 from . import layout as L
 from . import memory as M
-from .kernels import JIT
-from .memory import NativeError, f64_ptr, load_f64, load_i64
-from .specs import native_disturbance_for, native_for, pack, why_not
+from .kernels import CJIT, JIT
+from .memory import NativeError, call_controller, call_disturbance, f64_ptr, load_f64, load_i64, table_i64
+from .specs import entry_address, native_disturbance_for, native_for, pack, why_not
 
 __all__ = ["SIGNATURE", "NativeRun", "prepare", "install", "paper_addresses", "compiled_callbacks", "compile_stats"]
 
@@ -49,138 +49,131 @@ __all__ = ["SIGNATURE", "NativeRun", "prepare", "install", "paper_addresses", "c
 SIGNATURE = types.float64(types.intp, types.intp, types.int32)
 
 _LOCK = threading.Lock()
-_COMPILED: dict[tuple, tuple] = {}
-_STATS: dict[tuple, float] = {}
+_COMPILED: list[tuple] = []
+_STATS: dict[str, float] = {}
+
+# Per-process constants the compiled code reads as globals (frozen at compile time: layout only).
+_MAGIC = L.MAGIC
+_HEADER = L.HEADER
+_CTRL_START = L.CTRL_START
+_SAMPLED = L.MODE_SAMPLED
+_T_READY = M.T_READY
+_T_TIME, _T_QPOS, _T_QVEL, _T_ACT, _T_ACT_DOT, _T_USERDATA, _T_NUSERDATA = (
+    M.TABLE_SLOTS[n] for n in ("time", "qpos", "qvel", "act", "act_dot", "userdata", "model.nuserdata"))
 
 
-def _build(ctrl_kernel, dist_kernel, offs: M.Offsets):
-    """Compile the act_dyn / act_bias cfuncs for one kernel pair and one (verified) layout."""
-    OT = offs["time"]
-    OQP = offs["qpos"]
-    OQV = offs["qvel"]
-    OA = offs["act"]
-    OAD = offs["act_dot"]
-    OUD = offs["userdata"]
-    ONU = offs["model.nuserdata"]
-    MAGIC = L.MAGIC
-    HEADER = L.HEADER
-    CTRL_START = L.CTRL_START
-    H_MAGIC, H_LEN, H_NZ, H_MOTOR, H_DIST, H_MODE, H_ACTADR = (
-        L.H_MAGIC, L.H_LEN, L.H_NZ, L.H_MOTOR, L.H_DIST, L.H_MODE, L.H_ACTADR)
-    H_QL, H_VL, H_QD, H_VD = L.H_QL, L.H_VL, L.H_QD, L.H_VD
-    H_CTRL, H_NCTRL, H_DISTB, H_NDIST = L.H_CTRL, L.H_NCTRL, L.H_DISTB, L.H_NDIST
-    H_ENC_CL, H_ENC_QL, H_ENC_CD, H_ENC_QD = L.H_ENC_CL, L.H_ENC_QL, L.H_ENC_CD, L.H_ENC_QD
-    S_U, S_PEAK, S_HELD, S_NEVAL, S_NBAD, S_TBAD = L.S_U, L.S_PEAK, L.S_HELD, L.S_NEVAL, L.S_NBAD, L.S_TBAD
-    SAMPLED = L.MODE_SAMPLED
-    nan = math.nan
+@njit(**JIT)
+def _params(m, d):
+    """The run's parameter array in d->userdata, or an empty array when absent/incomplete
+    (or when this process has no verified offsets yet)."""
+    if table_i64(_T_READY) != 1:
+        return carray(f64_ptr(0), 0)
+    nu = load_i64(m + table_i64(_T_NUSERDATA))
+    ud = load_i64(d + table_i64(_T_USERDATA))
+    if ud == 0 or nu < _HEADER:
+        return carray(f64_ptr(0), 0)
+    head = carray(f64_ptr(ud), _HEADER)
+    n = head[L.H_LEN]
+    if head[L.H_MAGIC] != _MAGIC or not (_CTRL_START <= n <= nu):
+        return carray(f64_ptr(0), 0)
+    return carray(f64_ptr(ud), int(n))
 
-    @njit(**JIT)
-    def params(m, d):
-        """The run's parameter array in d->userdata, or an empty array when absent/incomplete."""
-        nu = load_i64(m + ONU)
-        ud = load_i64(d + OUD)
-        if ud == 0 or nu < HEADER:
-            return carray(f64_ptr(d + OT), 0)
-        head = carray(f64_ptr(ud), HEADER)
-        n = head[H_LEN]
-        if head[H_MAGIC] != MAGIC or not (CTRL_START <= n <= nu):
-            return carray(f64_ptr(d + OT), 0)
-        return carray(f64_ptr(ud), int(n))
 
-    @njit(**JIT)
-    def note(P, t, u, zdot, nz):
-        """Peak |u| (NaN sticks) and the non-finite count, after one evaluation."""
-        a = abs(u)
-        pk = P[S_PEAK]
-        if a > pk or a != a:
-            if pk == pk:
-                P[S_PEAK] = a
-        bad = not math.isfinite(u)
-        for k in range(nz):
-            if not math.isfinite(zdot[k]):
-                bad = True
-        P[S_NEVAL] += 1.0
-        if bad:
-            if P[S_NBAD] == 0.0:
-                P[S_TBAD] = t
-            P[S_NBAD] += 1.0
+@njit(**JIT)
+def _note(P, t, u, zdot, nz):
+    """Peak |u| (NaN sticks) and the non-finite count, after one evaluation."""
+    a = abs(u)
+    pk = P[L.S_PEAK]
+    if a > pk or a != a:
+        if pk == pk:
+            P[L.S_PEAK] = a
+    bad = not math.isfinite(u)
+    for k in range(nz):
+        if not math.isfinite(zdot[k]):
+            bad = True
+    P[L.S_NEVAL] += 1.0
+    if bad:
+        if P[L.S_NBAD] == 0.0:
+            P[L.S_TBAD] = t
+        P[L.S_NBAD] += 1.0
 
-    @njit(**JIT)
-    def evaluate(P, d, t, z, zdot, nz):
-        qpos = load_i64(d + OQP)
-        qvel = load_i64(d + OQV)
-        x1 = load_f64(qpos + 8 * int(P[H_QL]))
-        x2 = load_f64(qvel + 8 * int(P[H_VL]))
-        x3 = load_f64(qpos + 8 * int(P[H_QD]))
-        x4 = load_f64(qvel + 8 * int(P[H_VD]))
-        cl = P[H_ENC_CL]
-        if cl != 0.0:  # the encoders: floor(θ c) q, as spa_mj.sensors.Sensor.quantise
-            x1 = math.floor(x1 * cl) * P[H_ENC_QL]
-        cd = P[H_ENC_CD]
-        if cd != 0.0:
-            x3 = math.floor(x3 * cd) * P[H_ENC_QD]
-        c0 = int(P[H_CTRL])
-        pc = P[c0 : c0 + int(P[H_NCTRL])]
-        u = ctrl_kernel(pc, t, x1, x2, x3, x4, z, zdot)
-        P[S_U] = u
-        note(P, t, u, zdot, nz)
-        return u
 
-    def act_dyn(m, d, i):
-        P = params(m, d)
-        if P.size == 0:
-            return nan
-        nz = int(P[H_NZ])
-        if i != int(P[H_MOTOR]) or nz == 0 or int(P[H_MODE]) == SAMPLED:
-            return 0.0
-        adr = int(P[H_ACTADR])
-        z = carray(f64_ptr(load_i64(d + OA) + 8 * adr), nz)
-        zdot = carray(f64_ptr(load_i64(d + OAD) + 8 * adr), nz)
-        evaluate(P, d, load_f64(d + OT), z, zdot, nz)
-        return zdot[0]
+@njit(**JIT)
+def _evaluate(P, d, t, zp, zdp, nz):
+    """One controller evaluation at this stage, through the entry whose address the header holds."""
+    qpos = load_i64(d + table_i64(_T_QPOS))
+    qvel = load_i64(d + table_i64(_T_QVEL))
+    x1 = load_f64(qpos + 8 * int(P[L.H_QL]))
+    x2 = load_f64(qvel + 8 * int(P[L.H_VL]))
+    x3 = load_f64(qpos + 8 * int(P[L.H_QD]))
+    x4 = load_f64(qvel + 8 * int(P[L.H_VD]))
+    cl = P[L.H_ENC_CL]
+    if cl != 0.0:  # the encoders: floor(θ c) q, as spa_mj.sensors.Sensor.quantise
+        x1 = math.floor(x1 * cl) * P[L.H_ENC_QL]
+    cd = P[L.H_ENC_CD]
+    if cd != 0.0:
+        x3 = math.floor(x3 * cd) * P[L.H_ENC_QD]
+    pc = f64_ptr(P.ctypes.data + 8 * int(P[L.H_CTRL]))
+    u = call_controller(int(P[L.H_CENTRY]), pc, int(P[L.H_NCTRL]), t, x1, x2, x3, x4, zp, zdp, nz)
+    P[L.S_U] = u
+    _note(P, t, u, carray(zdp, nz), nz)
+    return u
 
-    def act_bias(m, d, i):
-        P = params(m, d)
-        if P.size == 0:
-            return nan
-        t = load_f64(d + OT)
-        if i == int(P[H_MOTOR]):
-            if int(P[H_MODE]) == SAMPLED:
-                u = P[S_HELD]
-                a = abs(u)
-                pk = P[S_PEAK]
-                if (a > pk or a != a) and pk == pk:
-                    P[S_PEAK] = a
-                return u
-            if int(P[H_NZ]) > 0:
-                return P[S_U]
-            empty = P[0:0]
-            return evaluate(P, d, t, empty, empty, 0)
-        if i == int(P[H_DIST]):
-            b = int(P[H_DISTB])
-            return dist_kernel(P[b : b + int(P[H_NDIST])], t)
+
+def _act_dyn(m, d, i):
+    P = _params(m, d)
+    if P.size == 0:
+        return math.nan
+    nz = int(P[L.H_NZ])
+    if i != int(P[L.H_MOTOR]) or nz == 0 or int(P[L.H_MODE]) == _SAMPLED:
         return 0.0
+    adr = int(P[L.H_ACTADR])
+    zp = f64_ptr(load_i64(d + table_i64(_T_ACT)) + 8 * adr)
+    zdp = f64_ptr(load_i64(d + table_i64(_T_ACT_DOT)) + 8 * adr)
+    _evaluate(P, d, load_f64(d + table_i64(_T_TIME)), zp, zdp, nz)
+    return carray(zdp, nz)[0]
 
-    t0 = time.perf_counter()
-    dyn = cfunc(SIGNATURE, nopython=True, error_model="numpy")(act_dyn)
-    bias = cfunc(SIGNATURE, nopython=True, error_model="numpy")(act_bias)
-    return dyn, bias, time.perf_counter() - t0
+
+def _act_bias(m, d, i):
+    P = _params(m, d)
+    if P.size == 0:
+        return math.nan
+    t = load_f64(d + table_i64(_T_TIME))
+    if i == int(P[L.H_MOTOR]):
+        if int(P[L.H_MODE]) == _SAMPLED:
+            u = P[L.S_HELD]
+            a = abs(u)
+            pk = P[L.S_PEAK]
+            if (a > pk or a != a) and pk == pk:
+                P[L.S_PEAK] = a
+            return u
+        if int(P[L.H_NZ]) > 0:
+            return P[L.S_U]
+        nothing = f64_ptr(0)
+        return _evaluate(P, d, t, nothing, nothing, 0)
+    if i == int(P[L.H_DIST]):
+        q = f64_ptr(P.ctypes.data + 8 * int(P[L.H_DISTB]))
+        return call_disturbance(int(P[L.H_DENTRY]), q, int(P[L.H_NDIST]), t)
+    return 0.0
 
 
-def compiled_callbacks(ctrl_kernel, dist_kernel, offs: M.Offsets):
-    """``(act_dyn, act_bias)`` numba cfuncs for a kernel pair (compiled once per process)."""
-    key = (ctrl_kernel, dist_kernel, offs.key())
+def compiled_callbacks(ctrl_kernel=None, dist_kernel=None, offs: M.Offsets | None = None):
+    """``(act_dyn, act_bias)``: the numba cfuncs every native run installs (loaded or compiled
+    once per process; the arguments are accepted for compatibility and ignored: the
+    kernels and offsets are read from memory)."""
     with _LOCK:
-        if key not in _COMPILED:
-            dyn, bias, seconds = _build(ctrl_kernel, dist_kernel, offs)
-            _COMPILED[key] = (dyn, bias)
-            _STATS[key] = seconds
-        return _COMPILED[key]
+        if not _COMPILED:
+            t0 = time.perf_counter()
+            dyn = cfunc(SIGNATURE, **CJIT)(_act_dyn)
+            bias = cfunc(SIGNATURE, **CJIT)(_act_bias)
+            _COMPILED.append((dyn, bias))
+            _STATS["act_dyn+act_bias"] = time.perf_counter() - t0
+        return _COMPILED[0]
 
 
 def compile_stats() -> dict[str, float]:
-    """Seconds spent compiling each cfunc pair so far, ``"<controller kernel>+<disturbance kernel>"``."""
-    return {f"{k[0].__name__}+{k[1].__name__}": v for k, v in _STATS.items()}
+    """Seconds spent loading or compiling the callbacks so far, ``{"act_dyn+act_bias": s}``."""
+    return dict(_STATS)
 
 
 class NativeRun:
@@ -375,10 +368,13 @@ def install(m, d, controller, disturbance, *, sampled: bool = False, params=None
     """
     t0 = time.perf_counter()
     p = prepare(m, controller, disturbance, sampled=sampled, params=params, sensor=sensor)
-    offs = M.offsets(m, d)  # derived once per process, verified for this pair every time
+    M.offsets(m, d)  # derived once per process (then read by the callbacks), verified for this pair every time
     spec = native_for(controller)
     dspec = native_disturbance_for(disturbance)
-    dyn, bias = compiled_callbacks(spec.kernel, dspec.kernel, offs)
+    if int(p[L.H_CENTRY]) != entry_address(spec) or int(p[L.H_DENTRY]) != entry_address(dspec):
+        raise NativeError("params holds other kernel entries than this pair's (packed for other objects, "
+                          "or in another process)")
+    dyn, bias = compiled_callbacks()
     run_python_once(spec, dspec, p)  # compiles the Python-callable kernels, warms BLAS
     d.userdata[: p.size] = p
     hooks = {"act_bias": bias.ctypes}

@@ -23,6 +23,15 @@ torque ``u`` (N m). A block may end with scratch entries the kernel writes
 Disturbance kernel convention: ``d = kernel(q, t)`` with ``q`` the disturbance
 block; returns the torque (N m).
 
+Each kernel also has a C entry (a numba ``cfunc``, :data:`ENTRY_SIG` /
+:data:`DIST_ENTRY_SIG`: the arrays as pointer and length), through whose
+address the callbacks call it (:mod:`spa_mj.native.callbacks`): the kernel
+choice is read from the run's parameters, so one pair of compiled callbacks
+serves every kernel, and everything here is cached on disk
+(:mod:`spa_mj.native.cache`). :func:`make_entry` builds the entry of a
+kernel defined elsewhere (compiled in every process: a closure over a
+kernel cannot be cached).
+
 Blocks (offsets within the block; ``m`` = number of RBF centres)::
 
     surface part SURF (11, shared by spa, full_rbf, ideal):
@@ -71,9 +80,12 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 
 import numpy as np
-from numba import njit
+from numba import carray, cfunc, njit, types
+
+from .cache import ENABLED as _CACHE
 
 __all__ = [
     "SUM_COMPENSATED",
@@ -91,6 +103,12 @@ __all__ = [
     "step_disturbance_kernel",
     "noise_disturbance_kernel",
     "arithmetic_check",
+    "ENTRY_SIG",
+    "DIST_ENTRY_SIG",
+    "make_entry",
+    "make_disturbance_entry",
+    "compiled_entry",
+    "ENTRIES",
 ]
 
 #: True when this interpreter's ``sum`` of floats is Neumaier-compensated (3.12+).
@@ -102,7 +120,16 @@ SURF = 11
 #: numba options: no GIL needed; ``error_model="numpy"`` makes a division by zero
 #: give inf/NaN (as IEEE arithmetic does) instead of raising, since an exception
 #: cannot leave a MuJoCo callback (numba would print it and return 0).
-JIT = dict(nogil=True, cache=False, error_model="numpy")
+JIT = dict(nogil=True, cache=_CACHE, error_model="numpy")
+#: The same for the C entries (``cfunc``).
+CJIT = dict(nopython=True, cache=_CACHE, error_model="numpy")
+
+_P = types.CPointer(types.float64)
+#: A controller entry: ``u = entry(p, n_p, t, x1, x2, x3, x4, z, zdot, n_z)`` (pointers and lengths).
+ENTRY_SIG = types.float64(_P, types.intp, types.float64, types.float64, types.float64, types.float64,
+                          types.float64, _P, _P, types.intp)
+#: A disturbance entry: ``d = entry(q, n_q, t)``.
+DIST_ENTRY_SIG = types.float64(_P, types.intp, types.float64)
 
 
 @njit(**JIT)
@@ -305,6 +332,93 @@ def noise_disturbance_kernel(q, t):
     i = int(pos)
     w = pos - i
     return (1.0 - w) * q[2 + i] + w * q[2 + i + 1]
+
+
+# ------------------------------------------------------------------ C entries
+# One module-level function per kernel, compiled as a cfunc (cacheable: no closure) on first
+# use by compiled_entry(); each calls its kernel on carray views.
+
+
+def spa_entry(p, n, t, x1, x2, x3, x4, z, zdot, nz):
+    return spa_kernel(carray(p, n), t, x1, x2, x3, x4, carray(z, nz), carray(zdot, nz))
+
+
+def full_rbf_entry(p, n, t, x1, x2, x3, x4, z, zdot, nz):
+    return full_rbf_kernel(carray(p, n), t, x1, x2, x3, x4, carray(z, nz), carray(zdot, nz))
+
+
+def ideal_entry(p, n, t, x1, x2, x3, x4, z, zdot, nz):
+    return ideal_kernel(carray(p, n), t, x1, x2, x3, x4, carray(z, nz), carray(zdot, nz))
+
+
+def lqr_entry(p, n, t, x1, x2, x3, x4, z, zdot, nz):
+    return lqr_kernel(carray(p, n), t, x1, x2, x3, x4, carray(z, nz), carray(zdot, nz))
+
+
+def pid_entry(p, n, t, x1, x2, x3, x4, z, zdot, nz):
+    return pid_kernel(carray(p, n), t, x1, x2, x3, x4, carray(z, nz), carray(zdot, nz))
+
+
+def no_disturbance_entry(q, n, t):
+    return no_disturbance_kernel(carray(q, n), t)
+
+
+def sine_disturbance_entry(q, n, t):
+    return sine_disturbance_kernel(carray(q, n), t)
+
+
+def step_disturbance_entry(q, n, t):
+    return step_disturbance_kernel(carray(q, n), t)
+
+
+def noise_disturbance_entry(q, n, t):
+    return noise_disturbance_kernel(carray(q, n), t)
+
+
+#: The entry function of each kernel of this module (compile with :func:`compiled_entry`).
+ENTRIES = {
+    spa_kernel: spa_entry,
+    full_rbf_kernel: full_rbf_entry,
+    ideal_kernel: ideal_entry,
+    lqr_kernel: lqr_entry,
+    pid_kernel: pid_entry,
+    no_disturbance_kernel: no_disturbance_entry,
+    sine_disturbance_kernel: sine_disturbance_entry,
+    step_disturbance_kernel: step_disturbance_entry,
+    noise_disturbance_kernel: noise_disturbance_entry,
+}
+
+
+_ENTRY_LOCK = threading.Lock()
+_COMPILED_ENTRIES: dict = {}
+
+
+def compiled_entry(fn, sig=ENTRY_SIG, cache: bool = _CACHE):
+    """The cfunc of the entry function ``fn`` (compiled, or loaded from the disk cache, once per process)."""
+    with _ENTRY_LOCK:
+        cf = _COMPILED_ENTRIES.get(fn)
+        if cf is None:
+            cf = _COMPILED_ENTRIES[fn] = cfunc(sig, nopython=True, cache=cache, error_model="numpy")(fn)
+        return cf
+
+
+def make_entry(kernel):
+    """The C entry of a controller kernel defined elsewhere (a numba ``@njit`` function of
+    this module's convention), compiled in this process (not cached)."""
+
+    def entry(p, n, t, x1, x2, x3, x4, z, zdot, nz):
+        return kernel(carray(p, n), t, x1, x2, x3, x4, carray(z, nz), carray(zdot, nz))
+
+    return compiled_entry(entry, ENTRY_SIG, cache=False)
+
+
+def make_disturbance_entry(kernel):
+    """The C entry of a disturbance kernel defined elsewhere (compiled in this process, not cached)."""
+
+    def entry(q, n, t):
+        return kernel(carray(q, n), t)
+
+    return compiled_entry(entry, DIST_ENTRY_SIG, cache=False)
 
 
 @njit(**JIT)

@@ -27,7 +27,9 @@ Layout (indices into the array; integers are stored as exact doubles)::
         H_ENC_QL    16     load encoder: 2π / counts, rad
         H_ENC_CD    17     drive encoder: counts / 2π (0: exact θ1; continuous mode only)
         H_ENC_QD    18     drive encoder: 2π / counts, rad
-        19 .. 23           reserved (0)
+        H_CENTRY    19     address of the controller kernel's C entry (pack; this process only)
+        H_DENTRY    20     address of the disturbance kernel's C entry (pack; this process only)
+        21 .. 23           reserved (0)
     [HEADER, HEADER + SCRATCH)   scratch, written by the callbacks
         S_U         24     commanded u of the current stage (act_dyn -> act_bias), N m
         S_PEAK      25     running max |commanded u| over every stage evaluation, N m (NaN sticks)
@@ -36,6 +38,10 @@ Layout (indices into the array; integers are stored as exact doubles)::
         S_NBAD      28     number of evaluations whose u or z' was not finite
         S_TBAD      29     stage time of the first such evaluation, s (NaN: none)
         30, 31             reserved (0)
+
+The entry addresses are what the compiled callbacks call (they are the same
+for every kernel, so the kernel choice is read from here); they are valid
+in the process that packed the array only.
 
 The encoder entries quantise the angles the controller kernel sees in
 continuous mode, ``floor(θ c) q`` (:class:`spa_mj.sensors.Sensor`, the same
@@ -82,6 +88,8 @@ H_ENC_CL = 15
 H_ENC_QL = 16
 H_ENC_CD = 17
 H_ENC_QD = 18
+H_CENTRY = 19
+H_DENTRY = 20
 HEADER = 24
 
 S_U = 24

@@ -29,6 +29,14 @@ for every model and data of the process); :func:`offsets` caches them.
 The numba intrinsics :func:`load_f64`, :func:`load_i64` and :func:`f64_ptr`
 turn an integer address into a load or a typed pointer (for
 ``numba.carray``, through which the callbacks also write) inside compiled code.
+
+The compiled callbacks are cached across processes (:mod:`.cache`), so the
+offsets cannot be compiled into them as constants: :func:`offsets` writes
+the verified offsets into :data:`TABLE`, a per-process array that compiled
+code reads through the external symbol :data:`TABLE_SYMBOL`
+(:func:`table_i64`); ``TABLE[T_READY]`` is 1 once it holds verified offsets.
+:func:`call_controller` and :func:`call_disturbance` call a compiled kernel
+entry through its address (the kernel choice is read from memory too).
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import ctypes
 import struct
 import threading
 
+import llvmlite.binding as llvm
 import numpy as np
 from llvmlite import ir
 from numba import types
@@ -54,6 +63,12 @@ __all__ = [
     "load_f64",
     "load_i64",
     "f64_ptr",
+    "TABLE",
+    "TABLE_SYMBOL",
+    "TABLE_SLOTS",
+    "table_i64",
+    "call_controller",
+    "call_disturbance",
 ]
 
 
@@ -281,8 +296,24 @@ def verify_offsets(m, d, offs: Offsets) -> None:
             )
 
 
+#: Where each offset sits in :data:`TABLE` (slot 0: T_READY).
+TABLE_SLOTS = {name: i + 1 for i, name in enumerate(DATA_FIELDS + tuple("model." + n for n in MODEL_FIELDS))}
+T_READY = 0
+#: The verified offsets as compiled code reads them (int64, filled by :func:`offsets`).
+TABLE = np.zeros(16, dtype=np.int64)
+#: The symbol through which compiled code finds :data:`TABLE` (registered with LLVM at import).
+TABLE_SYMBOL = "spa_mj_native_offsets_v1"
+llvm.add_symbol(TABLE_SYMBOL, int(TABLE.ctypes.data))
+
 _LOCK = threading.Lock()
 _CACHE: list[Offsets] = []
+
+
+def _publish(offs: Offsets) -> None:
+    """Write ``offs`` into :data:`TABLE` (then mark it ready)."""
+    for name, slot in TABLE_SLOTS.items():
+        TABLE[slot] = int(offs[name])
+    TABLE[T_READY] = 1
 
 
 def offsets(m, d) -> Offsets:
@@ -296,7 +327,10 @@ def offsets(m, d) -> Offsets:
     with _LOCK:
         if not _CACHE:
             pred = predicted_offsets()
-            _CACHE.append(scan_offsets(d, pred))
+            found = scan_offsets(d, pred)
+            verify_offsets(m, d, found)
+            _CACHE.append(found)
+            _publish(found)
         offs = _CACHE[0]
     verify_offsets(m, d, offs)
     return offs
@@ -341,3 +375,57 @@ def f64_ptr(typingctx, addr):
         return builder.inttoptr(args[0], ir.DoubleType().as_pointer())
 
     return types.CPointer(types.float64)(addr), codegen
+
+
+@intrinsic
+def table_i64(typingctx, slot):
+    """``TABLE[slot]`` in compiled code (through :data:`TABLE_SYMBOL`, resolved when the code is loaded)."""
+    if not isinstance(slot, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        mod = builder.module
+        gv = mod.globals.get(TABLE_SYMBOL)
+        if gv is None:
+            gv = ir.GlobalVariable(mod, ir.ArrayType(ir.IntType(64), TABLE.size), TABLE_SYMBOL)
+            gv.linkage = "external"
+        idx = context.cast(builder, args[0], signature.args[0], types.intp)
+        return builder.load(builder.gep(gv, [ir.Constant(ir.IntType(32), 0), idx]))
+
+    return types.int64(slot), codegen
+
+
+_D = ir.DoubleType()
+_DP = _D.as_pointer()
+_I64 = ir.IntType(64)
+#: LLVM type of a controller entry (:data:`spa_mj.native.kernels.ENTRY_SIG`).
+_CTRL_FN = ir.FunctionType(_D, [_DP, _I64, _D, _D, _D, _D, _D, _DP, _DP, _I64])
+#: LLVM type of a disturbance entry (:data:`spa_mj.native.kernels.DIST_ENTRY_SIG`).
+_DIST_FN = ir.FunctionType(_D, [_DP, _I64, _D])
+
+
+@intrinsic
+def call_controller(typingctx, addr, p, n, t, x1, x2, x3, x4, z, zdot, nz):
+    """``u = entry(p, n, t, x1, x2, x3, x4, z, zdot, nz)`` for the controller entry at ``addr``."""
+    ptr = types.CPointer(types.float64)
+    sig = types.float64(types.int64, ptr, types.intp, types.float64, types.float64, types.float64, types.float64,
+                        types.float64, ptr, ptr, types.intp)
+
+    def codegen(context, builder, signature, args):
+        fn = builder.inttoptr(args[0], _CTRL_FN.as_pointer())
+        return builder.call(fn, list(args[1:]))
+
+    return sig, codegen
+
+
+@intrinsic
+def call_disturbance(typingctx, addr, q, n, t):
+    """``d = entry(q, n, t)`` for the disturbance entry at ``addr``."""
+    ptr = types.CPointer(types.float64)
+    sig = types.float64(types.int64, ptr, types.intp, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fn = builder.inttoptr(args[0], _DIST_FN.as_pointer())
+        return builder.call(fn, list(args[1:]))
+
+    return sig, codegen

@@ -9,14 +9,20 @@ there is none (the engine then falls back to the Python callbacks and
 records why). :func:`pack` builds the per-run parameter array
 (:mod:`spa_mj.native.layout`).
 
-A user who registers a controller kind in ``spa_mj.controllers.CONTROLLERS``
-may give it native speed with :func:`register_controller` (a numba
-``@njit`` kernel with the convention of :mod:`spa_mj.native.kernels`, and a
-packer); without it the kind simply runs on the Python callbacks.
+A controller class names its kernel itself, next to its definition: the
+class attribute ``native_kernel`` (defined on the class itself, not
+inherited) is a :class:`NativeSpec`, or ``"module:attribute"`` naming one
+(imported on first use, so that importing a controller does not import
+numba); the shipped ones are in this module and in :mod:`.observed`. A user
+who registers a controller kind in ``spa_mj.controllers.CONTROLLERS`` may
+give it native speed the same way, or with :func:`register_controller` (a
+numba ``@njit`` kernel with the convention of :mod:`spa_mj.native.kernels`,
+and a packer); without either the kind simply runs on the Python callbacks.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 import threading
 from dataclasses import dataclass
@@ -35,7 +41,15 @@ __all__ = [
     "native_for",
     "native_disturbance_for",
     "why_not",
+    "why_not_controller",
     "pack",
+    "controller_spec",
+    "entry_address",
+    "SPA",
+    "FULL_RBF",
+    "IDEAL",
+    "LQR",
+    "PID",
 ]
 
 
@@ -56,11 +70,18 @@ class NativeSpec:
     pack : callable (controller) -> ndarray
         The controller block (float64, 1-D); raises ``ValueError`` with the
         reason when this particular object cannot be packed.
+    entry : function or numba cfunc, optional
+        The kernel's C entry (:data:`spa_mj.native.kernels.ENTRY_SIG`), which
+        the callbacks call: a cfunc, or a module-level function compiled as
+        one on first use (and cached on disk); built from ``kernel`` when
+        omitted (:func:`spa_mj.native.kernels.make_entry`, compiled in every
+        process: a closure cannot be cached).
     """
 
     kind: str
     kernel: object
     pack: Callable
+    entry: object = None
 
 
 @dataclass(frozen=True)
@@ -70,11 +91,53 @@ class NativeDisturbance:
     kind: str
     kernel: object
     pack: Callable
+    entry: object = None
 
 
-_LOCK = threading.Lock()
+_LOCK = threading.RLock()
 _CONTROLLERS: dict[type, NativeSpec] = {}
 _DISTURBANCES: dict[type, NativeDisturbance] = {}
+_ENTRIES: dict[int, object] = {}  # id(kernel) -> entry built by make_entry (kernels kept alive by their specs)
+
+
+def _resolve(ref):
+    if isinstance(ref, str):
+        module, _, name = ref.partition(":")
+        return getattr(importlib.import_module(module), name)
+    return ref
+
+
+def controller_spec(cls: type) -> NativeSpec | None:
+    """The compiled counterpart of the controller class ``cls`` exactly: registered with
+    :func:`register_controller`, else its own ``native_kernel`` attribute; None when neither."""
+    spec = _CONTROLLERS.get(cls)
+    if spec is not None:
+        return spec
+    ref = getattr(cls, "__dict__", {}).get("native_kernel")
+    if ref is None:
+        return None
+    spec = _resolve(ref)
+    if not isinstance(spec, NativeSpec):
+        raise TypeError(f"{cls.__name__}.native_kernel names {spec!r}, not a NativeSpec")
+    with _LOCK:
+        return _CONTROLLERS.setdefault(cls, spec)
+
+
+def entry_address(spec) -> int:
+    """Address of the C entry of ``spec`` (a :class:`NativeSpec` or :class:`NativeDisturbance`)."""
+    from . import kernels as K
+
+    if spec.entry is not None:
+        if hasattr(spec.entry, "address"):
+            return int(spec.entry.address)
+        sig = K.ENTRY_SIG if isinstance(spec, NativeSpec) else K.DIST_ENTRY_SIG
+        return int(K.compiled_entry(spec.entry, sig).address)
+    with _LOCK:
+        entry = _ENTRIES.get(id(spec.kernel))
+        if entry is None:
+            make = K.make_entry if isinstance(spec, NativeSpec) else K.make_disturbance_entry
+            entry = _ENTRIES[id(spec.kernel)] = make(spec.kernel)
+        return int(entry.address)
 
 
 def register_controller(cls: type, spec: NativeSpec) -> None:
@@ -106,7 +169,7 @@ def _replaced(obj, method: str) -> str | None:
 
 def native_for(controller) -> NativeSpec | None:
     """The compiled counterpart of ``controller``, or None (then see :func:`why_not`)."""
-    spec = _CONTROLLERS.get(type(controller))
+    spec = controller_spec(type(controller))
     if spec is None or _replaced(controller, "evaluate") or _try_pack(spec, controller)[1] is not None:
         return None
     return spec
@@ -120,6 +183,14 @@ def native_disturbance_for(disturbance) -> NativeDisturbance | None:
     return spec
 
 
+def why_not_controller(controller) -> str | None:
+    """Why ``controller`` alone has no compiled counterpart (one line), or None."""
+    spec = controller_spec(type(controller))
+    if spec is None:
+        return f"no native kernel for the controller class {type(controller).__name__}"
+    return _replaced(controller, "evaluate") or _try_pack(spec, controller)[1]
+
+
 def why_not(controller, disturbance) -> str | None:
     """Why this pair cannot run on the native callbacks (one line), or None when it can.
 
@@ -127,10 +198,7 @@ def why_not(controller, disturbance) -> str | None:
     ``value`` (disturbance) was replaced on the instance (instrumentation,
     a patched law) is not its class's arithmetic and gets no kernel either.
     """
-    spec = _CONTROLLERS.get(type(controller))
-    if spec is None:
-        return f"no native kernel for the controller class {type(controller).__name__}"
-    err = _replaced(controller, "evaluate") or _try_pack(spec, controller)[1]
+    err = why_not_controller(controller)
     if err is not None:
         return err
     dspec = _DISTURBANCES.get(type(disturbance))
@@ -145,7 +213,8 @@ def pack(controller, disturbance) -> np.ndarray:
     The reference is the controller's own (``controller.surface.reference``,
     the object its Python ``evaluate`` uses). The model-dependent header
     entries (actuator ids, addresses, mode) and ``MAGIC`` are left 0: they
-    are written by :func:`spa_mj.native.install`.
+    are written by :func:`spa_mj.native.install`. The kernels' entry
+    addresses are this process's: the array is for a run of this process.
 
     Raises
     ------
@@ -155,8 +224,10 @@ def pack(controller, disturbance) -> np.ndarray:
     why = why_not(controller, disturbance)
     if why is not None:
         raise ValueError(why)
-    cblock, _ = _try_pack(_CONTROLLERS[type(controller)], controller)
-    dblock, _ = _try_pack(_DISTURBANCES[type(disturbance)], disturbance)
+    spec = controller_spec(type(controller))
+    dspec = _DISTURBANCES[type(disturbance)]
+    cblock, _ = _try_pack(spec, controller)
+    dblock, _ = _try_pack(dspec, disturbance)
     n = L.CTRL_START + cblock.size + dblock.size
     p = np.zeros(n)
     p[L.H_LEN] = n
@@ -165,6 +236,8 @@ def pack(controller, disturbance) -> np.ndarray:
     p[L.H_NCTRL] = cblock.size
     p[L.H_DISTB] = L.CTRL_START + cblock.size
     p[L.H_NDIST] = dblock.size
+    p[L.H_CENTRY] = entry_address(spec)
+    p[L.H_DENTRY] = entry_address(dspec)
     p[L.S_TBAD] = math.nan
     p[L.CTRL_START : L.CTRL_START + cblock.size] = cblock
     p[L.CTRL_START + cblock.size :] = dblock
@@ -248,25 +321,37 @@ def _pack_noise(dist) -> list[float]:
     return [dist.dt, len(samples), *samples]
 
 
+def _pack_none(d) -> list[float]:
+    return []
+
+
+def _pack_sine(d) -> list[float]:
+    return [d.amplitude, d.frequency]
+
+
+def _pack_step(d) -> list[float]:
+    return [d.amplitude, d.t_start]
+
+
+#: The shipped controllers' specs; each controller class names its own (``native_kernel``).
+SPA = NativeSpec("spa", K.spa_kernel, _pack_spa, K.spa_entry)
+FULL_RBF = NativeSpec("full_rbf", K.full_rbf_kernel, _pack_full_rbf, K.full_rbf_entry)
+IDEAL = NativeSpec("ideal", K.ideal_kernel, _pack_ideal, K.ideal_entry)
+LQR = NativeSpec("lqr", K.lqr_kernel, _pack_lqr, K.lqr_entry)
+PID = NativeSpec("pid", K.pid_kernel, _pack_pid, K.pid_entry)
+
+
 def _register_shipped() -> None:
-    from ..controllers.full_rbf import FullRBFController
-    from ..controllers.ideal import IdealController
-    from ..controllers.lqr import LQRController
-    from ..controllers.pid import PIDController
-    from ..controllers.spa import SPAController
     from ..signals import NoDisturbance, NoiseDisturbance, SineDisturbance, StepDisturbance
 
-    register_controller(SPAController, NativeSpec("spa", K.spa_kernel, _pack_spa))
-    register_controller(FullRBFController, NativeSpec("full_rbf", K.full_rbf_kernel, _pack_full_rbf))
-    register_controller(IdealController, NativeSpec("ideal", K.ideal_kernel, _pack_ideal))
-    register_controller(LQRController, NativeSpec("lqr", K.lqr_kernel, _pack_lqr))
-    register_controller(PIDController, NativeSpec("pid", K.pid_kernel, _pack_pid))
-    register_disturbance(NoDisturbance, NativeDisturbance("none", K.no_disturbance_kernel, lambda d: []))
-    register_disturbance(SineDisturbance, NativeDisturbance(
-        "sine", K.sine_disturbance_kernel, lambda d: [d.amplitude, d.frequency]))
-    register_disturbance(StepDisturbance, NativeDisturbance(
-        "step", K.step_disturbance_kernel, lambda d: [d.amplitude, d.t_start]))
-    register_disturbance(NoiseDisturbance, NativeDisturbance("noise", K.noise_disturbance_kernel, _pack_noise))
+    register_disturbance(NoDisturbance, NativeDisturbance("none", K.no_disturbance_kernel, _pack_none,
+                                                          K.no_disturbance_entry))
+    register_disturbance(SineDisturbance, NativeDisturbance("sine", K.sine_disturbance_kernel, _pack_sine,
+                                                            K.sine_disturbance_entry))
+    register_disturbance(StepDisturbance, NativeDisturbance("step", K.step_disturbance_kernel, _pack_step,
+                                                            K.step_disturbance_entry))
+    register_disturbance(NoiseDisturbance, NativeDisturbance("noise", K.noise_disturbance_kernel, _pack_noise,
+                                                             K.noise_disturbance_entry))
 
 
 _register_shipped()
