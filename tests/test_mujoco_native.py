@@ -3,7 +3,8 @@
 Through :func:`spa_mj.engines.simulate`: every controller x {Euler,
 implicitfast, RK4} x {continuous, sampled} over 1 s agrees with the Python
 callback path to 1e-12 rad (the kernels are the same floating-point
-operations; measured 0 here), including the stage peak |u|; what ran is
+operations; measured 0 here), including the stage peak |u|, and so does
+every kind behind the observer (``controller.estimator = "observer"``); what ran is
 recorded (``callbacks``, ``callbacks_fallback``) and reaches metrics.json; a
 controller without a kernel, or mjData offsets that do not verify, fall back
 to the Python path with the reason; a non-finite compiled evaluation is a
@@ -80,12 +81,39 @@ def test_native_matches_python_over_1s(kind, integrator, mode):
     assert rn.steps == rp.steps == 100_000
 
 
+@pytest.mark.parametrize("mode, gain", [("continuous", "lqe"), ("sampled", "place"),
+                                        pytest.param("continuous", "place", marks=pytest.mark.slow),
+                                        pytest.param("sampled", "lqe", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_observer_native_matches_python(kind, mode, gain):
+    """Every kind behind the observer (Kalman gain or placed poles, continuous or sampled with
+    the exact discrete observer), Euler over 0.2 s at h = 1e-5 s: native == python to 1e-12 rad
+    (measured 0 here), the same tapes of z = [z_inner, x̂] and u, the same stage peak |u|."""
+    ov = [KINDS[kind], "controller.estimator=observer", f"controller.observer_gain={gain}",
+          'sim.integrator="Euler"', f'sim.control_mode="{mode}"', "sim.control_period=1e-4"]
+    rn = run(*ov, t_final=0.2, callbacks="native")
+    rp = run(*ov, t_final=0.2, callbacks="python")
+    assert rn.extra["callbacks"] == "native" and "callbacks_fallback" not in rn.extra
+    assert rp.extra["callbacks"] == "python"
+    assert not rn.diverged and not rp.diverged and rn.t.shape == rp.t.shape == (201,)
+    assert rn.z.shape[1] >= 4 and np.max(np.abs(rn.x - rn.x[0])) > 1e-4  # the loop moved
+    dx = float(np.max(np.abs(rn.x - rp.x)))
+    print(f"observer {gain} {kind} {mode}: max|dx| native - python = {dx:.3g}, "
+          f"wall {rn.wall_time_s:.3f} / {rp.wall_time_s:.3f} s")
+    assert dx <= 1e-12
+    assert np.max(np.abs(rn.z - rp.z)) <= 1e-12 * max(1.0, float(np.max(np.abs(rp.z))))
+    assert np.max(np.abs(rn.u - rp.u)) <= 1e-12 * max(1.0, float(np.max(np.abs(rp.u))))
+    assert rn.peak_abs_u == pytest.approx(rp.peak_abs_u, rel=1e-12)
+    assert rn.steps == rp.steps == 20_000
+
+
 # ---------------------------------------------------------- what ran, recorded
 
 
-def test_metrics_json_records_callbacks(tmp_path):
+@pytest.mark.parametrize("estimator", ["state", "observer"])
+def test_metrics_json_records_callbacks(tmp_path, estimator):
     for cb in ("native", "python"):
-        sc = scenario(t_final=0.01, callbacks=cb)
+        sc = scenario(f"controller.estimator={estimator}", t_final=0.01, callbacks=cb)
         rec = simulate(assemble(sc))
         folder = tmp_path / cb
         write_results(rec, sc, folder, plots=False)

@@ -199,6 +199,71 @@ def test_lookup_and_why_not():
         native.pack(odd, NoDisturbance())
 
 
+# ------------------------------------------------------------ the observer
+
+
+def _observed(inner, sampled, gain, limit):
+    """``inner`` behind the observer of a scenario-like design (Kalman gain or placed poles)."""
+    from spa_mj.controllers.base import DEFAULT_OBSERVER_NOISE, DEFAULT_OBSERVER_POLES
+    from spa_mj.observer import Observed, design
+
+    cfg = types.SimpleNamespace(observer_gain=gain, observer_poles=DEFAULT_OBSERVER_POLES,
+                                observer_noise=DEFAULT_OBSERVER_NOISE)
+    d = design(NOMINAL, cfg)
+    disc = d.discretise(1e-3) if sampled else None
+    return Observed(inner, d.L, d.A, d.B, (0.1, 0.0, -0.2, 0.0), torque_limit=limit, discrete=disc)
+
+
+def test_observer_gemv_matches_numpy():
+    """The compiled matrix-vector product is NumPy's (both BLAS dgemv): 0 mismatches of 2000."""
+    from spa_mj.native.observed import gemv_check
+
+    assert gemv_check() == {"4x4": 0, "4x2": 0}
+
+
+@pytest.mark.parametrize("sampled", [False, True], ids=["continuous", "sampled"])
+@pytest.mark.parametrize("gain", ["lqe", "place"])
+@pytest.mark.parametrize("name", ["spa", "spa_81", "full_rbf", "ideal", "lqr", "pid"])
+def test_observer_kernel_bit_identical_to_python(name, gain, sampled):
+    """Observed.evaluate and the compiled observer around every kind's kernel: the same u and
+    z' = [z_inner', x̂'] bit for bit at 200 random (t, x, z), with a torque limit that clips
+    about half of them (the clipped torque feeds the observer)."""
+    inner = _controllers()[name]
+    states = []
+    for t, x, z in _states(7, 200, inner.n_z + 4):
+        z[inner.n_z:] = x * (1.0 + 0.1 * np.sin(np.arange(4) + t))  # x̂ near x
+        states.append((t, x, z))
+    # u does not depend on the limit (the inner law sees x̂): the median |u| clips half the states
+    limit = float(np.median([abs(inner.evaluate(t, z[inner.n_z:], z[:inner.n_z])[0]) for t, x, z in states]))
+    c = _observed(inner, sampled, gain, limit=limit)
+    spec, block = _block(c)
+    assert spec.kind == "observer" and c.n_z == inner.n_z + 4
+    clipped = 0
+    for t, x, z in states:
+        u, zdot = c.evaluate(t, x, z)
+        clipped += abs(u) > limit
+        zn = np.zeros(c.n_z)
+        un = spec.kernel(block, t, *x, z, zn)
+        if name.startswith("full_rbf"):  # np.exp of the inner network: 1 ulp of each h_j on AVX-512
+            assert un == pytest.approx(u, rel=1e-13, abs=1e-300)
+            assert np.allclose(zn, zdot, rtol=1e-13, atol=0.0)
+            continue
+        assert un == u, (t, x, z)
+        assert np.array_equal(zn, np.asarray(zdot, dtype=float)), (t, x, z)
+    assert 50 <= clipped <= 150
+
+
+def test_observer_without_an_inner_kernel_has_none():
+    class Custom(SPAController):
+        pass
+
+    c = _controllers()["spa"]
+    obs = _observed(Custom(c.surface, c.layer, 0.1, 1.0, 1.0), False, "lqe", None)
+    assert native.native_for(obs) is None
+    why = native.why_not(obs, NoDisturbance())
+    assert "inner controller" in why and "Custom" in why
+
+
 # ------------------------------------------------------------- MuJoCo helpers
 
 
