@@ -195,14 +195,13 @@ def test_estimation_error_is_expm_of_a_minus_lc_analytic(kind, gain):
 
 @pytest.mark.parametrize("gain", ["place", "lqe"])
 def test_estimation_error_is_expm_of_a_minus_lc_mujoco(gain):
-    """The same on MuJoCo (Python callbacks: the observer has no compiled kernel; RK4 at h = 2e-5 s)."""
+    """The same on MuJoCo (the compiled observer in the native callbacks; RK4 at h = 2e-5 s)."""
     sc = _sc("controller.kind=lqr", f"controller.observer_gain={gain}", X0_MOVING, "disturbance.kind=none",
              "sim.engine=mujoco", "sim.t_final=0.1", "sim.t_steady=0.05", "sim.record_dt=0.001")
     a = assemble(sc)
     rec = simulate(a)
     assert not rec.diverged
-    assert rec.extra["callbacks"] == "python"
-    assert "no native kernel for the controller class Observed" in rec.extra["callbacks_fallback"]
+    assert rec.extra["callbacks"] == "native" and "callbacks_fallback" not in rec.extra
     _closed_form_check(rec, a.controller, np.array([0.0, 0.5, 0.0, 2.0]), rtol=TOL["mujoco", gain])
 
 
