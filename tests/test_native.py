@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 import types
 
@@ -605,3 +606,97 @@ def test_rollout_on_two_threads_shares_one_parameter_set():
         mujoco.mj_setState(m, d, states[i, -1], what)
         assert np.array_equal(state_from_data(m, d), x) and np.array_equal(d.act, z)
     assert sum(r.evaluations for r in runs) == 4 * 1_000 * len(x0s)
+
+
+# ------------------------------------------------------ (e) the on-disk cache
+
+
+def test_cache_folder_rules(tmp_path):
+    """NUMBA_CACHE_DIR when set; else $XDG_CACHE_HOME (absolute) or ~/.cache, then
+    spa_mj/numba/<tag>; no writable folder: caching off, nothing set; the probe leaves nothing."""
+    from pathlib import Path
+
+    from spa_mj.native import cache
+
+    tag = cache.source_tag()
+    assert len(tag) == 12 and int(tag, 16) >= 0 and cache.source_tag() == tag
+    xdg = tmp_path / "xdg"
+    assert cache.default_folder({"XDG_CACHE_HOME": str(xdg)}) == xdg / "spa_mj" / "numba" / tag
+    home = Path.home() / ".cache" / "spa_mj" / "numba" / tag
+    assert cache.default_folder({}) == home and cache.default_folder({"XDG_CACHE_HOME": "rel/dir"}) == home
+    given = {"NUMBA_CACHE_DIR": str(tmp_path / "given"), "XDG_CACHE_HOME": str(xdg)}
+    assert cache.configure(given) == (True, tmp_path / "given") and given["NUMBA_CACHE_DIR"] == str(tmp_path / "given")
+    env = {"XDG_CACHE_HOME": str(xdg)}
+    assert cache.configure(env) == (True, xdg / "spa_mj" / "numba" / tag)
+    assert env["NUMBA_CACHE_DIR"] == str(xdg / "spa_mj" / "numba" / tag) and not any(Path(env["NUMBA_CACHE_DIR"]).iterdir())
+    blocked = tmp_path / "a_file"
+    blocked.write_text("not a folder")
+    env = {"XDG_CACHE_HOME": str(blocked)}
+    assert cache.configure(env) == (False, None) and "NUMBA_CACHE_DIR" not in env
+
+
+def test_cache_tag_follows_every_source(tmp_path, monkeypatch):
+    """An edit of any file of the package (not only the one defining a function) changes the folder."""
+    import shutil
+
+    from spa_mj.native import cache
+
+    for f in cache._HERE.glob("*.py"):
+        shutil.copy(f, tmp_path / f.name)
+    monkeypatch.setattr(cache, "_HERE", tmp_path)
+    before = cache.source_tag()
+    assert before == cache.source_tag()
+    with open(tmp_path / "layout.py", "a", encoding="utf-8") as fh:
+        fh.write("\n# edited\n")
+    assert cache.source_tag() != before
+
+
+_CACHE_CHILD = """
+import json, sys
+from spa_mj.assemble import assemble
+from spa_mj.engines import simulate
+from spa_mj.scenario import load_scenario
+sc = load_scenario(None, ["sim.engine=mujoco", "sim.t_final=0.005", "sim.t_steady=0", "controller.estimator=observer"])
+rec = simulate(assemble(sc))
+print("RESULT " + json.dumps({"callbacks": rec.extra.get("callbacks"), "fallback": rec.extra.get("callbacks_fallback"),
+                              "x": rec.x[-1].tolist(), "z": rec.z[-1].tolist()}))
+"""
+
+
+def _child(env):
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-c", _CACHE_CHILD], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _result(proc):
+    import json
+
+    out, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err[-2000:]
+    lines = [ln for ln in out.splitlines() if ln.startswith("RESULT ")]
+    assert len(lines) == 1, out[-2000:]
+    return json.loads(lines[0][7:]), out
+
+
+@pytest.mark.slow
+def test_two_processes_compile_into_one_cache_at_once(tmp_path):
+    """Two fresh processes started together on an empty cache both compile and write it (numba's
+    atomic renames), run natively and agree; no temporary file is left; a third process then
+    loads every compiled function from the cache (it saves nothing) and gives the same run."""
+
+    folder = tmp_path / "cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(folder), NUMBA_DEBUG_CACHE="1")
+    first = [_child(env), _child(env)]
+    results = [_result(p) for p in first]
+    for res, out in results:
+        assert res["callbacks"] == "native" and res["fallback"] is None, res
+        assert "data saved to" in out
+    assert results[0][0] == results[1][0]
+    files = [p for p in folder.rglob("*") if p.is_file()]
+    assert any(p.suffix == ".nbc" for p in files) and any(p.suffix == ".nbi" for p in files)
+    assert not [p for p in files if ".tmp." in p.name], files
+    res3, out3 = _result(_child(env))
+    assert res3 == results[0][0]
+    assert "data saved to" not in out3 and "_act_dyn" in out3 and "observed_entry" in out3

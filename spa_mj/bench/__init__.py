@@ -15,6 +15,9 @@ Figures (:func:`plans`; groups for ``--only`` in brackets):
 * [run] the paper's run 1 (the defaults) on MuJoCo with
   ``sim.callbacks = "native"``, the engine's record loop included
   (``record.wall_time_s``) / bare stepping of as many steps (goal <= 1.5);
+  and the cold start: a short ``spa-mj simulate --engine mujoco`` in a fresh
+  process, once the compiled kernels are in the on-disk cache / the same
+  command with ``--engine analytic`` (goal <= 1.5; :mod:`.cold_figs`);
 * [threads] throughput of the engine's batch runner on 2 threads / on 1
   thread (goal >= 1.8 on a quiet machine), and of bare ``mj_step`` calls
   on threads (no goal: the scaling the runner can at best reach);
@@ -32,6 +35,7 @@ import json
 import sys
 import time
 
+from .cold_figs import cold_start_plan
 from .core import Figure, Goal, OtherCpu, Pair, PairResult, Plan, Side, load_1min, machine, measure_pair, run_plan
 from .eval_figs import analytic_plan, eval_plans
 from .mujoco_figs import paper_run_plan, step_plans, threads_plans
@@ -56,6 +60,7 @@ _FULL = {
     "eval_compiled": 400_000,
     "eval_python": 20_000,
     "analytic_t_final": 5.0,
+    "cold_t_final": 0.1,   # s: the short cold simulate (the same in --quick)
 }
 _QUICK = 0.05
 #: Other processes using this many CPUs or more: not a quiet machine (said beside the threads goal).
@@ -71,6 +76,7 @@ def plans(quick: bool = False, only=None) -> list[Plan]:
         out += step_plans({k: max(200, int(v * f * 2)) for k, v in _FULL["step_nstep"].items()})
     if "run" in want:
         out.append(paper_run_plan(1.0 if quick else _FULL["run_t_final"]))
+        out.append(cold_start_plan(_FULL["cold_t_final"]))
     if "threads" in want:
         nstep = int(round(_FULL["threads_sim_s"] * f / _default_timestep()))
         out += threads_plans(nstep, _FULL["threads_run_s"] * f)
