@@ -200,6 +200,55 @@ def test_lookup_and_why_not():
         native.pack(odd, NoDisturbance())
 
 
+def test_controllers_name_their_kernels():
+    """Each shipped class names its spec itself (``native_kernel``, resolved on first use);
+    a subclass inherits the attribute but not the kernel (exact class)."""
+    from spa_mj.native import specs
+    from spa_mj.observer import Observed
+
+    for cls, spec in ((SPAController, specs.SPA), (FullRBFController, specs.FULL_RBF), (IdealController, specs.IDEAL),
+                      (LQRController, specs.LQR), (PIDController, specs.PID)):
+        assert cls.__dict__["native_kernel"].endswith(":" + spec.kind.upper())
+        assert specs.controller_spec(cls) is spec
+    assert specs.controller_spec(Observed).kind == "observer"
+
+    class Sub(PIDController):
+        pass
+
+    assert Sub.native_kernel == PIDController.native_kernel and specs.controller_spec(Sub) is None
+
+
+def test_a_user_kernel_without_an_entry_runs_native(monkeypatch):
+    """A kernel given without a C entry (registered, or named by the class) gets one built in this
+    process, and the MuJoCo run is the Python one bit for bit."""
+    from spa_mj.native import specs
+
+    class MyPID(PIDController):
+        pass
+
+    class MyPID2(PIDController):
+        native_kernel = native.NativeSpec("my_pid2", K.pid_kernel, specs._pack_pid)
+
+    monkeypatch.setitem(specs._CONTROLLERS, MyPID, native.NativeSpec("my_pid", K.pid_kernel, specs._pack_pid))
+    dist = SineDisturbance(0.3, 3.0)
+    for cls in (MyPID, MyPID2):
+        c = cls(_surface(NOMINAL), 2.0, 1.0, 0.05, 0.002)
+        assert native.why_not(c, dist) is None
+        p = native.pack(c, dist)
+        assert int(p[L.H_CENTRY]) not in (0, int(K.compiled_entry(K.pid_entry).address))
+        xn, zn, run = _continuous(c, dist, "Euler", 2_000, True)
+        xp, zp, _ = _continuous(c, dist, "Euler", 2_000, False)
+        assert run.evaluations > 0 and np.array_equal(xn, xp) and np.array_equal(zn, zp)
+
+
+def test_params_of_other_entries_refused():
+    c, dist = _controllers()["pid"], NoDisturbance()
+    m, p = _model(c, dist, "Euler", 2)
+    p[L.H_CENTRY] += 8.0
+    with pytest.raises(native.NativeError, match="other kernel entries"):
+        native.install(m, mujoco.MjData(m), c, dist, params=p)
+
+
 # ------------------------------------------------------------ the observer
 
 

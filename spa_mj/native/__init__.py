@@ -4,12 +4,17 @@ The MuJoCo engine's Python callbacks cost several times a bare ``mj_step``.
 This package compiles the same arithmetic (:mod:`.kernels`: the error
 function with the sine reference, SPA, the full-weight network, the ideal
 controller, LQR with flatness feed-forward, PID; the disturbances none,
-sine, step, noise) into C callbacks with MuJoCo's ``mjfAct`` signature
-(:mod:`.callbacks`), which read ``mjData`` through field offsets derived and
-verified at run time (:mod:`.memory`). Each run's parameters and scratch
-live in its own ``d.userdata`` (:mod:`.layout`), so the callbacks keep no
-per-run global state and several ``MjData`` can be stepped at once
-(``mujoco.batch.Batch`` keeps each simulation's ``userdata``).
+sine, step, noise; :mod:`.observed`: the Luenberger observer around any of
+these controllers) and calls it from two C callbacks with MuJoCo's
+``mjfAct`` signature (:mod:`.callbacks`), which read ``mjData`` through
+field offsets derived and verified at run time (:mod:`.memory`). Each run's
+parameters, the addresses of its kernels' entries and its scratch live in
+its own ``d.userdata`` (:mod:`.layout`), so the callbacks are the same for
+every run, keep no per-run global state and several ``MjData`` can be
+stepped at once (``mujoco.batch.Batch`` keeps each simulation's ``userdata``).
+Everything compiled is cached on disk across processes (:mod:`.cache`:
+where, and how to clear it). A controller class names its kernel itself
+(``native_kernel``, :mod:`.specs`).
 
 Use (what the engine does; the global hooks are its business)::
 
@@ -25,10 +30,12 @@ Use (what the engine does; the global hooks are its business)::
 Sampled mode: ``run.hold(u_k)`` at each sample instant (``run.evaluate(t, x, z)``
 gives ``(u, z')`` from the same compiled kernel); the bias callback applies it.
 
-Importing this package imports numba (about a second); the engine should
+Importing this package imports numba (a quarter to half a second, plus about
+0.4 s of numba's start-up at the first compiled function); the engine should
 import it only when a run uses native callbacks.
 """
 
+from . import cache
 from .callbacks import SIGNATURE, NativeRun, compile_stats, install, paper_addresses, prepare
 from .kernels import SUM_COMPENSATED, arithmetic_check
 from .layout import CTRL_START, MAGIC
@@ -36,6 +43,7 @@ from .memory import NativeError, Offsets, offsets, predicted_offsets, scan_offse
 from .specs import (
     NativeDisturbance,
     NativeSpec,
+    controller_spec,
     native_disturbance_for,
     native_for,
     pack,
@@ -56,6 +64,8 @@ __all__ = [
     "Offsets",
     "native_for",
     "native_disturbance_for",
+    "controller_spec",
+    "cache",
     "why_not",
     "pack",
     "prepare",

@@ -19,12 +19,19 @@ objects. Per stage they do what the Python callbacks of the MuJoCo engine do:
 Every evaluation also updates the running peak ``|u|`` (``peak_abs_u``) and
 counts evaluations whose ``u`` or ``z'`` is not finite.
 
-Thread safety: all per-run data (parameters and scratch) live in that
-``MjData``'s ``userdata`` (:mod:`spa_mj.native.layout`); the compiled code
-holds only per-process constants (the verified field offsets and the
-kernels). A callback whose ``MjData`` has no completed header (never
-installed, or cleared by ``mj_resetData``) returns NaN, and writes NaN into
-``act_dot``, so such a run diverges visibly instead of running uncontrolled.
+The two callbacks are module-level functions, the same for every run, so
+numba caches them on disk (:mod:`spa_mj.native.cache`): they read the
+mjData field offsets from the per-process table of :mod:`.memory` (filled
+once they are verified) and call the run's controller and disturbance
+kernels through the entry addresses in its header (:mod:`.layout`).
+
+Thread safety: all per-run data (parameters, kernel choice and scratch) live
+in that ``MjData``'s ``userdata`` (:mod:`spa_mj.native.layout`); the compiled
+code reads only per-process constants besides (the verified field offsets).
+A callback whose ``MjData`` has no completed header (never installed, or
+cleared by ``mj_resetData``), or that runs before this process verified the
+offsets, returns NaN, so such a run diverges visibly instead of running
+uncontrolled.
 """
 
 from __future__ import annotations
@@ -312,6 +319,10 @@ def prepare(m, controller, disturbance, *, sampled: bool = False, params=None, s
     n_z = int(controller.n_z)
     if p.ndim != 1 or p.size < L.CTRL_START or int(p[L.H_LEN]) != p.size or int(p[L.H_NZ]) != n_z:
         raise NativeError("params is not a pack() result for this controller")
+    if int(p[L.H_CENTRY]) != entry_address(native_for(controller)) or (
+            int(p[L.H_DENTRY]) != entry_address(native_disturbance_for(disturbance))):
+        raise NativeError("params holds other kernel entries than this pair's (packed for other objects, "
+                          "or in another process)")
     motor, dist = _check_model(m, n_z, sampled, p)
     ql, vl, qd, vd = paper_addresses(m)
     p[L.H_MOTOR] = motor
@@ -371,9 +382,6 @@ def install(m, d, controller, disturbance, *, sampled: bool = False, params=None
     M.offsets(m, d)  # derived once per process (then read by the callbacks), verified for this pair every time
     spec = native_for(controller)
     dspec = native_disturbance_for(disturbance)
-    if int(p[L.H_CENTRY]) != entry_address(spec) or int(p[L.H_DENTRY]) != entry_address(dspec):
-        raise NativeError("params holds other kernel entries than this pair's (packed for other objects, "
-                          "or in another process)")
     dyn, bias = compiled_callbacks()
     run_python_once(spec, dspec, p)  # compiles the Python-callable kernels, warms BLAS
     d.userdata[: p.size] = p

@@ -52,6 +52,8 @@ Blocks (offsets within the block; ``m`` = number of RBF centres)::
     step     0 amplitude, 1 t_start
     noise    0 dt, 1 n, 2.. the n samples
 
+The observer's block (around any of these) is in :mod:`spa_mj.native.observed`.
+
 Two places need care:
 
 * ``RBFLayer.hth`` sums its terms with Python's ``sum`` of a list of

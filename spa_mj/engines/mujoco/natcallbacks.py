@@ -7,9 +7,10 @@ one controller evaluation per integrator stage, the controller state in
 where the arithmetic runs: numba-compiled C callbacks that read ``mjData``
 through field offsets verified against the Python bindings before anything
 is installed, with the run's parameters in ``d.userdata``
-(:func:`prepare_spec` sizes it). Nothing per run lives in a global, so one
-pair of hooks serves every ``MjData`` of the same kernel pair at once
-(:mod:`.batch`).
+(:func:`prepare_spec` sizes it), the kernels called through the entry
+addresses written there. Nothing per run lives in a global, so one pair of
+hooks serves every native ``MjData`` at once (:mod:`.batch`). The compiled
+code is cached on disk across processes (:mod:`spa_mj.native.cache`).
 
 A compiled callback cannot raise: where the Python path raises a
 floating-point error, the kernel returns inf or NaN and the callbacks count
@@ -58,8 +59,8 @@ class NativeCallbacks:
         ``"native"`` (what ``record.extra["callbacks"]`` reports).
     run : spa_mj.native.NativeRun
     setup_time_s : float
-        Verification, parameter writing and (first use of a kernel pair in
-        this process) JIT compilation, s.
+        Verification, parameter writing and (first use in this process)
+        loading the compiled code from the disk cache, or compiling it, s.
     """
 
     kind = "native"
