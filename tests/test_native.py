@@ -217,6 +217,19 @@ def test_controllers_name_their_kernels():
 
     assert Sub.native_kernel == PIDController.native_kernel and specs.controller_spec(Sub) is None
 
+    class Typo(PIDController):
+        native_kernel = "spa_mj.native.specs:NO_SUCH_SPEC"
+
+    class Wrong(PIDController):
+        native_kernel = "spa_mj.native.specs:pack"
+
+    c = _controllers()["pid"]
+    for cls, what in ((Typo, "cannot be imported"), (Wrong, "not a NativeSpec")):
+        obj = cls(c.surface, 2.0, 1.0, 0.05, 0.002)
+        assert specs.controller_spec(cls) is None and native.native_for(obj) is None
+        why = native.why_not(obj, NoDisturbance())
+        assert what in why and cls.__name__ in why
+
 
 def test_a_user_kernel_without_an_entry_runs_native(monkeypatch):
     """A kernel given without a C entry (registered, or named by the class) gets one built in this

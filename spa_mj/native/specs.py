@@ -97,7 +97,7 @@ class NativeDisturbance:
 _LOCK = threading.RLock()
 _CONTROLLERS: dict[type, NativeSpec] = {}
 _DISTURBANCES: dict[type, NativeDisturbance] = {}
-_ENTRIES: dict[int, object] = {}  # id(kernel) -> entry built by make_entry (kernels kept alive by their specs)
+_ENTRIES: dict[int, object] = {}  # id(kernel) -> entry built by make_entry (which keeps the kernel, so the id stays its)
 
 
 def _resolve(ref):
@@ -107,20 +107,28 @@ def _resolve(ref):
     return ref
 
 
-def controller_spec(cls: type) -> NativeSpec | None:
-    """The compiled counterpart of the controller class ``cls`` exactly: registered with
-    :func:`register_controller`, else its own ``native_kernel`` attribute; None when neither."""
+def _lookup(cls: type) -> tuple[NativeSpec | None, str | None]:
     spec = _CONTROLLERS.get(cls)
     if spec is not None:
-        return spec
+        return spec, None
     ref = getattr(cls, "__dict__", {}).get("native_kernel")
     if ref is None:
-        return None
-    spec = _resolve(ref)
+        return None, f"no native kernel for the controller class {cls.__name__}"
+    try:
+        spec = _resolve(ref)
+    except (ImportError, AttributeError, ValueError) as exc:
+        return None, f"{cls.__name__}.native_kernel = {ref!r} cannot be imported ({type(exc).__name__}: {exc})"
     if not isinstance(spec, NativeSpec):
-        raise TypeError(f"{cls.__name__}.native_kernel names {spec!r}, not a NativeSpec")
+        return None, f"{cls.__name__}.native_kernel = {ref!r} is a {type(spec).__name__}, not a NativeSpec"
     with _LOCK:
-        return _CONTROLLERS.setdefault(cls, spec)
+        return _CONTROLLERS.setdefault(cls, spec), None
+
+
+def controller_spec(cls: type) -> NativeSpec | None:
+    """The compiled counterpart of the controller class ``cls`` exactly: registered with
+    :func:`register_controller`, else its own ``native_kernel`` attribute; None when neither
+    (or when ``native_kernel`` names nothing usable: :func:`why_not` says what)."""
+    return _lookup(cls)[0]
 
 
 def entry_address(spec) -> int:
@@ -185,9 +193,9 @@ def native_disturbance_for(disturbance) -> NativeDisturbance | None:
 
 def why_not_controller(controller) -> str | None:
     """Why ``controller`` alone has no compiled counterpart (one line), or None."""
-    spec = controller_spec(type(controller))
+    spec, why = _lookup(type(controller))
     if spec is None:
-        return f"no native kernel for the controller class {type(controller).__name__}"
+        return why
     return _replaced(controller, "evaluate") or _try_pack(spec, controller)[1]
 
 
