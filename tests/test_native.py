@@ -571,6 +571,17 @@ def test_cleared_userdata_gives_nan_not_an_uncontrolled_run():
     assert np.all(np.isfinite(d.act)) and np.all(np.isfinite(state_from_data(m, d)))
 
 
+@pytest.mark.parametrize("slot", ["H_CENTRY", "H_DENTRY"])
+def test_a_missing_entry_address_gives_nan_not_a_call(slot):
+    """A completed header whose kernel entry address is 0 is never called: NaN, counted."""
+    m, d, c, dist, p = _installed_pair()
+    run = native.install(m, d, c, dist, params=p)
+    d.userdata[getattr(L, slot)] = 0.0
+    _stepped(run.hooks, lambda: mujoco.mj_step(m, d, nstep=2))
+    assert not np.all(np.isfinite(state_from_data(m, d)))
+    assert run.nonfinite[0] >= 1  # (the disturbance: its NaN torque reaches the next stage's u)
+
+
 def test_nonfinite_evaluations_counted_in_a_run():
     c = _controllers()["pid"]
     dist = NoDisturbance()

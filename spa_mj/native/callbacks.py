@@ -121,7 +121,10 @@ def _evaluate(P, d, t, zp, zdp, nz):
     if cd != 0.0:
         x3 = math.floor(x3 * cd) * P[L.H_ENC_QD]
     pc = f64_ptr(P.ctypes.data + 8 * int(P[L.H_CTRL]))
-    u = call_controller(int(P[L.H_CENTRY]), pc, int(P[L.H_NCTRL]), t, x1, x2, x3, x4, zp, zdp, nz)
+    entry = int(P[L.H_CENTRY])
+    u = math.nan  # no entry: a visible divergence, never a call to address 0
+    if entry != 0:
+        u = call_controller(entry, pc, int(P[L.H_NCTRL]), t, x1, x2, x3, x4, zp, zdp, nz)
     P[L.S_U] = u
     _note(P, t, u, carray(zdp, nz), nz)
     return u
@@ -160,7 +163,8 @@ def _act_bias(m, d, i):
         return _evaluate(P, d, t, nothing, nothing, 0)
     if i == int(P[L.H_DIST]):
         q = f64_ptr(P.ctypes.data + 8 * int(P[L.H_DISTB]))
-        return call_disturbance(int(P[L.H_DENTRY]), q, int(P[L.H_NDIST]), t)
+        entry = int(P[L.H_DENTRY])
+        return call_disturbance(entry, q, int(P[L.H_NDIST]), t) if entry != 0 else math.nan
     return 0.0
 
 
