@@ -168,10 +168,9 @@ def _act_bias(m, d, i):
     return 0.0
 
 
-def compiled_callbacks(ctrl_kernel=None, dist_kernel=None, offs: M.Offsets | None = None):
-    """``(act_dyn, act_bias)``: the numba cfuncs every native run installs (loaded or compiled
-    once per process; the arguments are accepted for compatibility and ignored: the
-    kernels and offsets are read from memory)."""
+def compiled_callbacks():
+    """``(act_dyn, act_bias)``: the numba cfuncs every native run installs, loaded from the disk
+    cache or compiled once per process (the kernels and the offsets are read from memory)."""
     with _LOCK:
         if not _COMPILED:
             t0 = time.perf_counter()
