@@ -20,10 +20,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
 import types
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -252,6 +254,54 @@ def test_a_user_kernel_without_an_entry_runs_native(monkeypatch):
         xn, zn, run = _continuous(c, dist, "Euler", 2_000, True)
         xp, zp, _ = _continuous(c, dist, "Euler", 2_000, False)
         assert run.evaluations > 0 and np.array_equal(xn, xp) and np.array_equal(zn, zp)
+
+
+@contextlib.contextmanager
+def _cache_in(folder):
+    """numba caches what is decorated meanwhile into ``folder`` (then the previous setting again)."""
+    from numba.core import config
+
+    old = os.environ.get("NUMBA_CACHE_DIR")
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    config.reload_config()
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["NUMBA_CACHE_DIR"]
+        else:
+            os.environ["NUMBA_CACHE_DIR"] = old
+        config.reload_config()
+
+
+def test_the_documented_user_kernel_works(tmp_path, monkeypatch):
+    """The example of docs/engines.md, as written: a module of its own named by the class's
+    native_kernel; the kernel is the Python law bit for bit, and so is the MuJoCo run."""
+    import re
+
+    from tests.test_registry import ToyPD
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "engines.md").read_text(encoding="utf-8")
+    code = re.search(r"Native speed for a controller kind of your own.*?```python\n(.*?)```", doc, re.S).group(1)
+    line = re.search(r'one line in the controller class: `(native_kernel = "([\w.]+):(\w+)")`', doc)
+    (tmp_path / "mypkg").mkdir()
+    (tmp_path / "mypkg" / "__init__.py").write_text("", encoding="utf-8")
+    (tmp_path / "mypkg" / "pd_native.py").write_text(code, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert line.group(2) == "mypkg.pd_native"
+    MyPD = type("MyPD", (ToyPD,), {"native_kernel": f"{line.group(2)}:{line.group(3)}"})
+    c = MyPD(_surface(NOMINAL), 2.0, 0.3)
+    dist = SineDisturbance(0.3, 3.0)
+    with _cache_in(tmp_path / "numba"):  # the temporary module's cache entries go with tmp_path
+        spec, block = _block(c)
+        assert spec.kind == "pd"
+        for t, x, z in _states(3, 300, 0):
+            assert spec.kernel(block, t, *x, z, np.zeros(0)) == c.evaluate(t, x, z)[0]
+        xn, _, run = _continuous(c, dist, "RK4", 2_000, True)
+    assert any((tmp_path / "numba").rglob("*pd_kernel*.nbi")) and any((tmp_path / "numba").rglob("*pd_entry*.nbi"))
+    xp, _, _ = _continuous(c, dist, "RK4", 2_000, False)
+    assert run.evaluations == 4 * 2_000 and np.array_equal(xn, xp)
+    assert np.max(np.abs(xn - np.array(X0))) > 1e-4
 
 
 def test_params_of_other_entries_refused():
@@ -687,8 +737,6 @@ def test_rollout_on_two_threads_shares_one_parameter_set():
 def test_cache_folder_rules(tmp_path):
     """NUMBA_CACHE_DIR when set; else $XDG_CACHE_HOME (absolute) or ~/.cache, then
     spa_mj/numba/<tag>; no writable folder: caching off, nothing set; the probe leaves nothing."""
-    from pathlib import Path
-
     from spa_mj.native import cache
 
     tag = cache.source_tag()
