@@ -678,19 +678,20 @@ def test_two_mjdata_stepped_alternately():
 
 
 def test_batch_on_two_threads_matches_runs_alone():
-    """mujoco.batch.Batch keeps each simulation's userdata: four γ on two threads."""
+    """mujoco.batch.Batch keeps each simulation's userdata: four γ on two threads, with two
+    disturbance kinds (one pair of hooks for all: each row names its kernels)."""
     from mujoco import batch as mjbatch
 
-    dist = SineDisturbance(0.3, 3.0)
+    dists = [SineDisturbance(0.3, 3.0), StepDisturbance(0.5, 0.005)] * 2
     ctrls = [_spa(g, 0.2) for g in (5.0, 10.0, 20.0, 40.0)]
-    alone = [_continuous(c, dist, "RK4", 2_000, True)[:2] for c in ctrls]
-    m, _ = _model(ctrls[0], dist, "RK4", 1)
+    alone = [_continuous(c, dist, "RK4", 2_000, True)[:2] for c, dist in zip(ctrls, dists)]
+    m, _ = _model(ctrls[0], dists[0], "RK4", 1)
     template = mujoco.MjData(m)
-    run = native.install(m, template, ctrls[0], dist)
+    run = native.install(m, template, ctrls[0], dists[0])
     b = mjbatch.Batch(m, len(ctrls), 2)
     ud, qpos, qvel, act = b.bind("userdata"), b.bind("qpos"), b.bind("qvel"), b.bind("act")
     ql, vl, qd, vd = paper_indices(m)
-    for i, c in enumerate(ctrls):
+    for i, (c, dist) in enumerate(zip(ctrls, dists)):
         p = run.params_for(m, c, dist)
         ud[i, : p.size] = p
         qpos[i, ql], qvel[i, vl], qpos[i, qd], qvel[i, vd] = X0
@@ -699,8 +700,13 @@ def test_batch_on_two_threads_matches_runs_alone():
     for i, (x, z) in enumerate(alone):
         got = np.array([qpos[i, ql], qvel[i, vl], qpos[i, qd], qvel[i, vd]])
         assert np.array_equal(got, x) and np.array_equal(act[i], z)
-    with pytest.raises(native.NativeError, match="other native callbacks"):
-        run.params_for(m, ctrls[0], StepDisturbance(1.0, 0.1))
+    other = _continuous(ctrls[1], dists[0], "RK4", 2_000, True)[0]  # row 1 under row 0's disturbance kind
+    assert np.max(np.abs(other - alone[1][0])) > 1e-6  # so a row run with the wrong kernel would show
+    ms, _ = _model(ctrls[0], dists[0], "RK4", 0)  # sampled mode: no act_dyn among its hooks
+    sampled = native.install(ms, mujoco.MjData(ms), ctrls[0], dists[0], sampled=True)
+    assert "act_dyn" not in sampled.hooks
+    with pytest.raises(native.NativeError, match="other native hooks"):
+        sampled.params_for(m, ctrls[0], dists[0])
 
 
 def test_rollout_on_two_threads_shares_one_parameter_set():

@@ -195,7 +195,7 @@ class NativeRun:
         ``{"act_dyn": ..., "act_bias": ...}`` (``act_dyn`` only when the motor
         has user dynamics, i.e. continuous mode with ``n_z > 0``): the cfuncs'
         ctypes objects, for ``mujoco.set_mjcb_<name>`` or the engine's
-        callbacks context. Runs with the same kernel pair share the same objects.
+        callbacks context. Every native run shares the same two objects.
     params : ndarray
         The packed array as installed (a copy; the live one is ``d.userdata``).
     setup_time_s : float
@@ -214,18 +214,24 @@ class NativeRun:
         self.n_z = int(params[L.H_NZ])
 
     def params_for(self, m, controller, disturbance, *, sampled: bool = False, sensor=None) -> np.ndarray:
-        """:func:`prepare` for another point that can share these hooks (same kernel pair).
+        """:func:`prepare` for another point that can share these hooks.
+
+        The hooks are the same compiled callbacks for every run (the point's
+        kernels are named in its own parameters), so any kinds can share
+        them; what must agree is the set of hooks installed: ``act_dyn``
+        runs only in continuous mode with ``n_z > 0``.
 
         Raises
         ------
         NativeError
-            The point has no kernel, or a different one (it needs other hooks).
+            The point has no kernel, is not built as ``m``, or needs ``act_dyn``
+            where these hooks have none (or the reverse).
         """
         p = prepare(m, controller, disturbance, sampled=sampled, sensor=sensor)
-        if native_for(controller).kernel is not self.spec.kernel or (
-            native_disturbance_for(disturbance).kernel is not self.dspec.kernel
-        ):
-            raise NativeError("this point needs other native callbacks (a different controller or disturbance kind)")
+        needs_dyn = bool(int(controller.n_z)) and not sampled
+        if needs_dyn != ("act_dyn" in self.hooks):
+            raise NativeError("this point needs other native hooks (act_dyn in continuous mode with a controller "
+                              "state, none otherwise)")
         return p
 
     @property
