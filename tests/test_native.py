@@ -760,6 +760,7 @@ def test_cache_folder_rules(tmp_path):
     blocked.write_text("not a folder")
     env = {"XDG_CACHE_HOME": str(blocked)}
     assert cache.configure(env) == (False, None) and "NUMBA_CACHE_DIR" not in env
+    assert cache.configure({"NUMBA_CACHE_DIR": str(blocked / "numba")}) == (False, None)
 
 
 def test_cache_tag_follows_every_source(tmp_path, monkeypatch):

@@ -6,7 +6,8 @@ machine code to disk, later processes load it (a cold ``spa-mj simulate
 --engine mujoco`` then spends a fraction of a second instead of seconds of
 JIT). :func:`configure` picks the folder before anything is compiled:
 
-* ``NUMBA_CACHE_DIR`` when the user has set it (numba's own layout beneath it);
+* ``NUMBA_CACHE_DIR`` when the user has set it (numba's own layout beneath it;
+  caching is off when it cannot be created or written);
 * otherwise ``$XDG_CACHE_HOME/spa_mj/numba/<tag>`` (``~/.cache/spa_mj/numba/<tag>``
   when ``XDG_CACHE_HOME`` is unset), where ``<tag>`` is a hash of the
   sources of this package and numba's version. numba revalidates a cache
@@ -80,6 +81,8 @@ def configure(environ=os.environ) -> tuple[bool, Path | None]:
     given = environ.get("NUMBA_CACHE_DIR", "")
     if given:
         folder = Path(given)
+        if not _writable(folder):  # numba would fail at the first cached function: compile instead
+            return False, None
     else:
         folder = default_folder(environ)
         if not _writable(folder):
