@@ -20,9 +20,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import sys
 import types
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -197,6 +200,181 @@ def test_lookup_and_why_not():
     assert native.native_for(odd) is None and "reference" in native.why_not(odd, NoDisturbance())
     with pytest.raises(ValueError, match="reference"):
         native.pack(odd, NoDisturbance())
+
+
+def test_controllers_name_their_kernels():
+    """Each shipped class names its spec itself (``native_kernel``, resolved on first use);
+    a subclass inherits the attribute but not the kernel (exact class)."""
+    from spa_mj.native import specs
+    from spa_mj.controllers.observer import Observed
+
+    for cls, spec in ((SPAController, specs.SPA), (FullRBFController, specs.FULL_RBF), (IdealController, specs.IDEAL),
+                      (LQRController, specs.LQR), (PIDController, specs.PID)):
+        assert cls.__dict__["native_kernel"].endswith(":" + spec.kind.upper())
+        assert specs.controller_spec(cls) is spec
+    assert specs.controller_spec(Observed).kind == "observer"
+
+    class Sub(PIDController):
+        pass
+
+    assert Sub.native_kernel == PIDController.native_kernel and specs.controller_spec(Sub) is None
+
+    class Typo(PIDController):
+        native_kernel = "spa_mj.native.specs:NO_SUCH_SPEC"
+
+    class Wrong(PIDController):
+        native_kernel = "spa_mj.native.specs:pack"
+
+    c = _controllers()["pid"]
+    for cls, what in ((Typo, "cannot be imported"), (Wrong, "not a NativeSpec")):
+        obj = cls(c.surface, 2.0, 1.0, 0.05, 0.002)
+        assert specs.controller_spec(cls) is None and native.native_for(obj) is None
+        why = native.why_not(obj, NoDisturbance())
+        assert what in why and cls.__name__ in why
+
+
+def test_a_user_kernel_without_an_entry_runs_native(monkeypatch):
+    """A kernel given without a C entry (registered, or named by the class) gets one built in this
+    process, and the MuJoCo run is the Python one bit for bit."""
+    from spa_mj.native import specs
+
+    class MyPID(PIDController):
+        pass
+
+    class MyPID2(PIDController):
+        native_kernel = native.NativeSpec("my_pid2", K.pid_kernel, specs._pack_pid)
+
+    monkeypatch.setitem(specs._CONTROLLERS, MyPID, native.NativeSpec("my_pid", K.pid_kernel, specs._pack_pid))
+    dist = SineDisturbance(0.3, 3.0)
+    for cls in (MyPID, MyPID2):
+        c = cls(_surface(NOMINAL), 2.0, 1.0, 0.05, 0.002)
+        assert native.why_not(c, dist) is None
+        p = native.pack(c, dist)
+        assert int(p[L.H_CENTRY]) not in (0, int(K.compiled_entry(K.pid_entry).address))
+        xn, zn, run = _continuous(c, dist, "Euler", 2_000, True)
+        xp, zp, _ = _continuous(c, dist, "Euler", 2_000, False)
+        assert run.evaluations > 0 and np.array_equal(xn, xp) and np.array_equal(zn, zp)
+
+
+@contextlib.contextmanager
+def _cache_in(folder):
+    """numba caches what is decorated meanwhile into ``folder`` (then the previous setting again)."""
+    from numba.core import config
+
+    old = os.environ.get("NUMBA_CACHE_DIR")
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    config.reload_config()
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["NUMBA_CACHE_DIR"]
+        else:
+            os.environ["NUMBA_CACHE_DIR"] = old
+        config.reload_config()
+
+
+def test_the_documented_user_kernel_works(tmp_path, monkeypatch):
+    """The example of docs/engines.md, as written: a module of its own named by the class's
+    native_kernel; the kernel is the Python law bit for bit, and so is the MuJoCo run."""
+    import re
+
+    from tests.test_registry import ToyPD
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "engines.md").read_text(encoding="utf-8")
+    code = re.search(r"Native speed for a controller kind of your own.*?```python\n(.*?)```", doc, re.S).group(1)
+    line = re.search(r'one line in the controller class: `(native_kernel = "([\w.]+):(\w+)")`', doc)
+    (tmp_path / "mypkg").mkdir()
+    (tmp_path / "mypkg" / "__init__.py").write_text("", encoding="utf-8")
+    (tmp_path / "mypkg" / "pd_native.py").write_text(code, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert line.group(2) == "mypkg.pd_native"
+    MyPD = type("MyPD", (ToyPD,), {"native_kernel": f"{line.group(2)}:{line.group(3)}"})
+    c = MyPD(_surface(NOMINAL), 2.0, 0.3)
+    dist = SineDisturbance(0.3, 3.0)
+    with _cache_in(tmp_path / "numba"):  # the temporary module's cache entries go with tmp_path
+        spec, block = _block(c)
+        assert spec.kind == "pd"
+        for t, x, z in _states(3, 300, 0):
+            assert spec.kernel(block, t, *x, z, np.zeros(0)) == c.evaluate(t, x, z)[0]
+        xn, _, run = _continuous(c, dist, "RK4", 2_000, True)
+    assert any((tmp_path / "numba").rglob("*pd_kernel*.nbi")) and any((tmp_path / "numba").rglob("*pd_entry*.nbi"))
+    xp, _, _ = _continuous(c, dist, "RK4", 2_000, False)
+    assert run.evaluations == 4 * 2_000 and np.array_equal(xn, xp)
+    assert np.max(np.abs(xn - np.array(X0))) > 1e-4
+
+
+def test_params_of_other_entries_refused():
+    c, dist = _controllers()["pid"], NoDisturbance()
+    m, p = _model(c, dist, "Euler", 2)
+    p[L.H_CENTRY] += 8.0
+    with pytest.raises(native.NativeError, match="other kernel entries"):
+        native.install(m, mujoco.MjData(m), c, dist, params=p)
+
+
+# ------------------------------------------------------------ the observer
+
+
+def _observed(inner, sampled, gain, limit):
+    """``inner`` behind the observer of a scenario-like design (Kalman gain or placed poles)."""
+    from spa_mj.controllers.base import DEFAULT_OBSERVER_NOISE, DEFAULT_OBSERVER_POLES
+    from spa_mj.controllers.observer import Observed, design
+
+    cfg = types.SimpleNamespace(observer_gain=gain, observer_poles=DEFAULT_OBSERVER_POLES,
+                                observer_noise=DEFAULT_OBSERVER_NOISE)
+    d = design(NOMINAL, cfg)
+    disc = d.discretise(1e-3) if sampled else None
+    return Observed(inner, d.L, d.A, d.B, (0.1, 0.0, -0.2, 0.0), torque_limit=limit, discrete=disc)
+
+
+def test_observer_gemv_matches_numpy():
+    """The compiled matrix-vector product is NumPy's (both BLAS dgemv): 0 mismatches of 2000."""
+    from spa_mj.native.observed import gemv_check
+
+    assert gemv_check() == {"4x4": 0, "4x2": 0}
+
+
+@pytest.mark.parametrize("sampled", [False, True], ids=["continuous", "sampled"])
+@pytest.mark.parametrize("gain", ["lqe", "place"])
+@pytest.mark.parametrize("name", ["spa", "spa_81", "full_rbf", "ideal", "lqr", "pid"])
+def test_observer_kernel_bit_identical_to_python(name, gain, sampled):
+    """Observed.evaluate and the compiled observer around every kind's kernel: the same u and
+    z' = [z_inner', x̂'] bit for bit at 200 random (t, x, z), with a torque limit that clips
+    about half of them (the clipped torque feeds the observer)."""
+    inner = _controllers()[name]
+    states = []
+    for t, x, z in _states(7, 200, inner.n_z + 4):
+        z[inner.n_z:] = x * (1.0 + 0.1 * np.sin(np.arange(4) + t))  # x̂ near x
+        states.append((t, x, z))
+    # u does not depend on the limit (the inner law sees x̂): the median |u| clips half the states
+    limit = float(np.median([abs(inner.evaluate(t, z[inner.n_z:], z[:inner.n_z])[0]) for t, x, z in states]))
+    c = _observed(inner, sampled, gain, limit=limit)
+    spec, block = _block(c)
+    assert spec.kind == "observer" and c.n_z == inner.n_z + 4
+    clipped = 0
+    for t, x, z in states:
+        u, zdot = c.evaluate(t, x, z)
+        clipped += abs(u) > limit
+        zn = np.zeros(c.n_z)
+        un = spec.kernel(block, t, *x, z, zn)
+        if name.startswith("full_rbf"):  # np.exp of the inner network: 1 ulp of each h_j on AVX-512
+            assert un == pytest.approx(u, rel=1e-13, abs=1e-300)
+            assert np.allclose(zn, zdot, rtol=1e-13, atol=0.0)
+            continue
+        assert un == u, (t, x, z)
+        assert np.array_equal(zn, np.asarray(zdot, dtype=float)), (t, x, z)
+    assert 50 <= clipped <= 150
+
+
+def test_observer_without_an_inner_kernel_has_none():
+    class Custom(SPAController):
+        pass
+
+    c = _controllers()["spa"]
+    obs = _observed(Custom(c.surface, c.layer, 0.1, 1.0, 1.0), False, "lqe", None)
+    assert native.native_for(obs) is None
+    why = native.why_not(obs, NoDisturbance())
+    assert "inner controller" in why and "Custom" in why
 
 
 # ------------------------------------------------------------- MuJoCo helpers
@@ -443,6 +621,17 @@ def test_cleared_userdata_gives_nan_not_an_uncontrolled_run():
     assert np.all(np.isfinite(d.act)) and np.all(np.isfinite(state_from_data(m, d)))
 
 
+@pytest.mark.parametrize("slot", ["H_CENTRY", "H_DENTRY"])
+def test_a_missing_entry_address_gives_nan_not_a_call(slot):
+    """A completed header whose kernel entry address is 0 is never called: NaN, counted."""
+    m, d, c, dist, p = _installed_pair()
+    run = native.install(m, d, c, dist, params=p)
+    d.userdata[getattr(L, slot)] = 0.0
+    _stepped(run.hooks, lambda: mujoco.mj_step(m, d, nstep=2))
+    assert not np.all(np.isfinite(state_from_data(m, d)))
+    assert run.nonfinite[0] >= 1  # (the disturbance: its NaN torque reaches the next stage's u)
+
+
 def test_nonfinite_evaluations_counted_in_a_run():
     c = _controllers()["pid"]
     dist = NoDisturbance()
@@ -489,19 +678,20 @@ def test_two_mjdata_stepped_alternately():
 
 
 def test_batch_on_two_threads_matches_runs_alone():
-    """mujoco.batch.Batch keeps each simulation's userdata: four γ on two threads."""
+    """mujoco.batch.Batch keeps each simulation's userdata: four γ on two threads, with two
+    disturbance kinds (one pair of hooks for all: each row names its kernels)."""
     from mujoco import batch as mjbatch
 
-    dist = SineDisturbance(0.3, 3.0)
+    dists = [SineDisturbance(0.3, 3.0), StepDisturbance(0.5, 0.005)] * 2
     ctrls = [_spa(g, 0.2) for g in (5.0, 10.0, 20.0, 40.0)]
-    alone = [_continuous(c, dist, "RK4", 2_000, True)[:2] for c in ctrls]
-    m, _ = _model(ctrls[0], dist, "RK4", 1)
+    alone = [_continuous(c, dist, "RK4", 2_000, True)[:2] for c, dist in zip(ctrls, dists)]
+    m, _ = _model(ctrls[0], dists[0], "RK4", 1)
     template = mujoco.MjData(m)
-    run = native.install(m, template, ctrls[0], dist)
+    run = native.install(m, template, ctrls[0], dists[0])
     b = mjbatch.Batch(m, len(ctrls), 2)
     ud, qpos, qvel, act = b.bind("userdata"), b.bind("qpos"), b.bind("qvel"), b.bind("act")
     ql, vl, qd, vd = paper_indices(m)
-    for i, c in enumerate(ctrls):
+    for i, (c, dist) in enumerate(zip(ctrls, dists)):
         p = run.params_for(m, c, dist)
         ud[i, : p.size] = p
         qpos[i, ql], qvel[i, vl], qpos[i, qd], qvel[i, vd] = X0
@@ -510,8 +700,13 @@ def test_batch_on_two_threads_matches_runs_alone():
     for i, (x, z) in enumerate(alone):
         got = np.array([qpos[i, ql], qvel[i, vl], qpos[i, qd], qvel[i, vd]])
         assert np.array_equal(got, x) and np.array_equal(act[i], z)
-    with pytest.raises(native.NativeError, match="other native callbacks"):
-        run.params_for(m, ctrls[0], StepDisturbance(1.0, 0.1))
+    other = _continuous(ctrls[1], dists[0], "RK4", 2_000, True)[0]  # row 1 under row 0's disturbance kind
+    assert np.max(np.abs(other - alone[1][0])) > 1e-6  # so a row run with the wrong kernel would show
+    ms, _ = _model(ctrls[0], dists[0], "RK4", 0)  # sampled mode: no act_dyn among its hooks
+    sampled = native.install(ms, mujoco.MjData(ms), ctrls[0], dists[0], sampled=True)
+    assert "act_dyn" not in sampled.hooks
+    with pytest.raises(native.NativeError, match="other native hooks"):
+        sampled.params_for(m, ctrls[0], dists[0])
 
 
 def test_rollout_on_two_threads_shares_one_parameter_set():
@@ -540,3 +735,96 @@ def test_rollout_on_two_threads_shares_one_parameter_set():
         mujoco.mj_setState(m, d, states[i, -1], what)
         assert np.array_equal(state_from_data(m, d), x) and np.array_equal(d.act, z)
     assert sum(r.evaluations for r in runs) == 4 * 1_000 * len(x0s)
+
+
+# ------------------------------------------------------ (e) the on-disk cache
+
+
+def test_cache_folder_rules(tmp_path):
+    """NUMBA_CACHE_DIR when set; else $XDG_CACHE_HOME (absolute) or ~/.cache, then
+    spa_mj/numba/<tag>; no writable folder: caching off, nothing set; the probe leaves nothing."""
+    from spa_mj.native import cache
+
+    tag = cache.source_tag()
+    assert len(tag) == 12 and int(tag, 16) >= 0 and cache.source_tag() == tag
+    xdg = tmp_path / "xdg"
+    assert cache.default_folder({"XDG_CACHE_HOME": str(xdg)}) == xdg / "spa_mj" / "numba" / tag
+    home = Path.home() / ".cache" / "spa_mj" / "numba" / tag
+    assert cache.default_folder({}) == home and cache.default_folder({"XDG_CACHE_HOME": "rel/dir"}) == home
+    given = {"NUMBA_CACHE_DIR": str(tmp_path / "given"), "XDG_CACHE_HOME": str(xdg)}
+    assert cache.configure(given) == (True, tmp_path / "given") and given["NUMBA_CACHE_DIR"] == str(tmp_path / "given")
+    env = {"XDG_CACHE_HOME": str(xdg)}
+    assert cache.configure(env) == (True, xdg / "spa_mj" / "numba" / tag)
+    assert env["NUMBA_CACHE_DIR"] == str(xdg / "spa_mj" / "numba" / tag) and not any(Path(env["NUMBA_CACHE_DIR"]).iterdir())
+    blocked = tmp_path / "a_file"
+    blocked.write_text("not a folder")
+    env = {"XDG_CACHE_HOME": str(blocked)}
+    assert cache.configure(env) == (False, None) and "NUMBA_CACHE_DIR" not in env
+    assert cache.configure({"NUMBA_CACHE_DIR": str(blocked / "numba")}) == (False, None)
+
+
+def test_cache_tag_follows_every_source(tmp_path, monkeypatch):
+    """An edit of any file of the package (not only the one defining a function) changes the folder."""
+    import shutil
+
+    from spa_mj.native import cache
+
+    for f in cache._HERE.glob("*.py"):
+        shutil.copy(f, tmp_path / f.name)
+    monkeypatch.setattr(cache, "_HERE", tmp_path)
+    before = cache.source_tag()
+    assert before == cache.source_tag()
+    with open(tmp_path / "layout.py", "a", encoding="utf-8") as fh:
+        fh.write("\n# edited\n")
+    assert cache.source_tag() != before
+
+
+_CACHE_CHILD = """
+import json, sys
+from spa_mj.run.assemble import assemble
+from spa_mj.engines import simulate
+from spa_mj.scenario import load_scenario
+sc = load_scenario(None, ["sim.engine=mujoco", "sim.t_final=0.005", "sim.t_steady=0", "controller.estimator=observer"])
+rec = simulate(assemble(sc))
+print("RESULT " + json.dumps({"callbacks": rec.extra.get("callbacks"), "fallback": rec.extra.get("callbacks_fallback"),
+                              "x": rec.x[-1].tolist(), "z": rec.z[-1].tolist()}))
+"""
+
+
+def _child(env):
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-c", _CACHE_CHILD], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _result(proc):
+    import json
+
+    out, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err[-2000:]
+    lines = [ln for ln in out.splitlines() if ln.startswith("RESULT ")]
+    assert len(lines) == 1, out[-2000:]
+    return json.loads(lines[0][7:]), out
+
+
+@pytest.mark.slow
+def test_two_processes_compile_into_one_cache_at_once(tmp_path):
+    """Two fresh processes started together on an empty cache both compile and write it (numba's
+    atomic renames), run natively and agree; no temporary file is left; a third process then
+    loads every compiled function from the cache (it saves nothing) and gives the same run."""
+
+    folder = tmp_path / "cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(folder), NUMBA_DEBUG_CACHE="1")
+    first = [_child(env), _child(env)]
+    results = [_result(p) for p in first]
+    for res, out in results:
+        assert res["callbacks"] == "native" and res["fallback"] is None, res
+        assert "data saved to" in out
+    assert results[0][0] == results[1][0]
+    files = [p for p in folder.rglob("*") if p.is_file()]
+    assert any(p.suffix == ".nbc" for p in files) and any(p.suffix == ".nbi" for p in files)
+    assert not [p for p in files if ".tmp." in p.name], files
+    res3, out3 = _result(_child(env))
+    assert res3 == results[0][0]
+    assert "data saved to" not in out3 and "_act_dyn" in out3 and "observed_entry" in out3
