@@ -108,7 +108,7 @@ def write_results(record, scenario, folder: str | Path, plots: bool = True, extr
     if doc is None:
         doc = metrics_document(record, scenario, extra_metrics)
     if plots and record.engine == "mujoco":  # the drive's still; without a GL backend the reason is recorded
-        from spa_mj.run.render import write_still
+        from spa_mj.view.render import write_still
 
         skipped = write_still(record, scenario, folder / "model.png")
         if skipped is not None:
