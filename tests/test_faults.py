@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from spa_mj import cli
 from tests.conftest import REPO
 
 SHORT = '[set]\n"sim.t_final" = 2.0\n"sim.t_steady" = 1.0\n'
@@ -113,6 +114,24 @@ def _rewrite_manifest(folder: Path, keep) -> None:
     man = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
     man["files"] = [f for f in man["files"] if f in keep]
     (folder / "manifest.json").write_text(json.dumps(man), encoding="utf-8")
+
+
+# ------------------------------------------------------ 11. bad-input residue
+
+
+def test_a_tiny_atol_is_refused_by_range(capsys):
+    assert cli.main(["simulate", "--set", "sim.atol=1e-300", "--set", "sim.t_final=0.5", "--set",
+                     "sim.t_steady=0.1", "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert "sim.atol" in err and err.count("\n") == 1
+    assert not os.path.exists("results")
+
+
+def test_a_sweep_file_given_as_a_scenario_names_the_command(tmp_path, capsys):
+    f = _write(tmp_path, 'base = "x.toml"\n[grid]\n"plant.k" = [8.0]\n')
+    assert cli.main(["simulate", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "sweep file" in err and "spa-mj sweep" in err and err.count("\n") == 1
 
 
 # ------------------------------------------------------ 12. the licence in the wheel

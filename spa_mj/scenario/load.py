@@ -86,6 +86,7 @@ def _flat_file(raw: dict, where: str) -> _Flat:
     if not isinstance(raw, dict):
         raise ScenarioError(f"{where}: a scenario must be a table, got {type(raw).__name__}")
     flat: _Flat = {}
+    _not_a_study_file(raw, where)
     for sec, body in raw.items():
         if sec not in SECTIONS:
             raise ScenarioError(f"{where}: unknown section [{sec}] (allowed: {', '.join(SECTIONS)})")
@@ -217,6 +218,16 @@ def _section(name: str, items: _Flat, where: str, plant=None):
     except UnknownKind as exc:
         raise ScenarioError(f"{origin}: {exc}") from None
     return _build(cls, items, name, where, kind=kind, registry=registry, kind_origin=origin)
+
+
+def _not_a_study_file(raw: dict, where: str) -> None:
+    """Refuse a sweep or tuning file given where a scenario is expected, naming its command."""
+    if any(k in raw for k in SECTIONS):
+        return
+    if any(k in raw for k in ("grid", "random")):
+        raise ScenarioError(f"{where}: this is a sweep file, not a scenario: run it with spa-mj sweep {where}")
+    if any(k in raw for k in ("space", "objective")):
+        raise ScenarioError(f"{where}: this is a tuning file, not a scenario: run it with spa-mj tune {where}")
 
 
 def scenario_from_dict(

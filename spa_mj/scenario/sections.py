@@ -117,8 +117,9 @@ class SimConfig(Section):
     method: str = key("Radau", Choice("Radau", "BDF", "LSODA"), doc="SciPy solver of the analytic engine")
     rtol: float = key(1e-8, Real(0.0, 1.0, lo_open=True, hi_open=True), unit="1",
                       doc="relative tolerance of the analytic engine")
-    atol: float = key(1e-10, Real(0.0, 1.0, lo_open=True, hi_open=True), unit="state units",
-                      doc="absolute tolerance of the analytic engine")
+    atol: float = key(1e-10, Real(1e-20, 1.0, hi_open=True), unit="state units",
+                      doc="absolute tolerance of the analytic engine; >= 1e-20 (below about 1e-150 the "
+                          "solver's squared error norm overflows)")
     divergence_bound: float = key(1e6, Real(0.0, 1e300, lo_open=True), unit="rad, rad/s",
                                   doc="a run whose max |x_i| exceeds this is declared diverged (both engines)")
     callbacks: str = key(
