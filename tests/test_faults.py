@@ -116,6 +116,32 @@ def _rewrite_manifest(folder: Path, keep) -> None:
     (folder / "manifest.json").write_text(json.dumps(man), encoding="utf-8")
 
 
+# ------------------------------------------------------ 10. lines under the bar
+
+
+def test_a_terminal_of_zero_columns_gets_plain_lines():
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    from spa_mj.infra.progress import Progress
+
+    master, slave = pty.openpty()
+    try:
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 0, 0, 0))
+        with open(slave, "w", closefd=False) as stream:
+            with Progress(2, "sweep", stream=stream) as bar:
+                bar.update("ok")
+                assert bar._bar is None
+            stream.flush()
+        text = os.read(master, 65536).decode()
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert "sweep: 1/2 (ok 1" in text and "sweep: finished, 1/2 points" in text
+
+
 # ------------------------------------------------------ 11. bad-input residue
 
 

@@ -9,14 +9,19 @@ Used by ``spa-mj sweep``, ``reproduce``, ``margin`` and ``tune``
 
 On a terminal the bar shows points done out of the total, the counts of each
 status, the rate (points per second) and the estimated time left. When the
-stream is not a terminal (a log file, a pipe, CI) every event is one plain
-line of the same information, and closing writes a final line with the
-totals and the elapsed time. With ``quiet=True`` nothing is written.
+stream is not a terminal (a log file, a pipe, CI), or a terminal that reports
+zero columns (where a bar would show nothing), every event is one plain line
+of the same information, and closing writes a final line with the totals and
+the elapsed time. With ``quiet=True`` nothing is written. Message lines
+(:meth:`Progress.write`: a command's per-run lines) go to the same stream,
+above the bar, so that they never glue onto it.
 """
 
 from __future__ import annotations
 
+import io
 import math
+import os
 import sys
 import time
 
@@ -79,7 +84,7 @@ class Progress:
         if self.quiet:
             return self
         self.stream = self._stream if self._stream is not None else sys.stderr
-        if _isatty(self.stream):
+        if _isatty(self.stream) and _columns(self.stream) != 0:
             from tqdm import tqdm
 
             self._bar = tqdm(total=self.total, desc=self.desc, file=self.stream, unit="pt", dynamic_ncols=True,
@@ -156,6 +161,14 @@ class Progress:
             print(text, file=self.stream, flush=True)
         except (OSError, ValueError):  # a closed or broken stream must not stop the study
             pass
+
+
+def _columns(stream) -> int | None:
+    """The width of the terminal ``stream`` in columns; None when it cannot be asked."""
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        return None
 
 
 def _isatty(stream) -> bool:
