@@ -19,7 +19,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 __all__ = ["main"]
 
-from spa_mj.infra.console import MAX_WORKERS, UsageError, int_range
+from spa_mj.infra.console import MAX_WORKERS, UsageError, int_range, out_folder
 from spa_mj.infra.console import line as _line
 from spa_mj.infra.console import say as _say
 
@@ -59,7 +59,7 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--engine", choices=("analytic", "mujoco"), help="override sim.engine")
     sim.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override one key by dotted path, e.g. --set sim.t_final=5 (repeatable)")
-    sim.add_argument("--out", help="results folder (default: results/<scenario>-<engine>)")
+    sim.add_argument("--out", type=out_folder, help="results folder (default: results/<scenario>-<engine>)")
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
     lin = sub.add_parser("linearize", help="cross-check the linearizations and the Hurwitz choice of c1..c3")
@@ -67,12 +67,12 @@ def _parser() -> argparse.ArgumentParser:
     lin.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override one key by dotted path (repeatable)")
     lin.add_argument("--json", action="store_true", help="print only the JSON document on stdout")
-    lin.add_argument("--out", help="folder for linearize.json and the Bode figure")
+    lin.add_argument("--out", type=out_folder, help="folder for linearize.json and the Bode figure")
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's simulation section and report its claims")
     rep.add_argument("--engine", choices=("analytic", "mujoco"), default="analytic")
     rep.add_argument("--quick", action="store_true", help="5 s runs instead of the paper's 20 s")
-    rep.add_argument("--out", default="results/reproduce", help="study folder (default: results/reproduce)")
+    rep.add_argument("--out", type=out_folder, help="study folder (default: results/reproduce-<engine>)")
     rep.add_argument("--no-plots", action="store_true")
     rep.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -91,7 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     swp.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                      help="address of a running dask scheduler (with --executor dask); this process writes "
                           "every point's folder")
-    swp.add_argument("--out", help="study folder (default: results/sweep-<file>)")
+    swp.add_argument("--out", type=out_folder, help="study folder (default: results/sweep-<file>)")
     swp.add_argument("--plots", action="store_true",
                      help="write figures for every point and the study figures study_<metric>.png")
     swp.add_argument("--quiet", action="store_true", help="no progress bar or lines on stderr")
@@ -207,9 +207,10 @@ def cmd_reproduce(args) -> int:
     from spa_mj.paper.reproduce import reproduce
 
     kwargs = {"quiet": True} if args.quiet and _accepts(reproduce, "quiet") else {}
-    rows = reproduce(args.out, engine=args.engine, quick=args.quick, plots=not args.no_plots, progress=_say,
-                     **kwargs)
-    _say(f"report     {Path(args.out) / 'report.md'}")
+    out = Path(args.out) if args.out is not None else Path("results") / f"reproduce-{args.engine}"
+    # the per-run lines go through the progress writer (above the bar on a terminal)
+    rows = reproduce(out, engine=args.engine, quick=args.quick, plots=not args.no_plots, **kwargs)
+    _say(f"report     {out / 'report.md'}")
     diverged = [r["name"] for r in rows if r["diverged"]]
     if diverged:
         _say(f"DIVERGED   {', '.join(diverged)}")

@@ -155,8 +155,12 @@ def _listing(folder: Path) -> list[str]:
 def test_replacement_removes_only_what_the_manifest_lists(tmp_path):
     out = tmp_path / "deep" / "out"
     _publish(out, {"a.txt": "1", "sub/b.txt": "2"})
+    import hashlib
+
+    sha = {k: hashlib.sha256(v.encode()).hexdigest() for k, v in (("a.txt", "1"), ("sub/b.txt", "2"))}
     assert read_manifest(out) == {"written_by": read_manifest(out)["written_by"], "kind": "run",
-                                  "files": ["a.txt", "sub/b.txt"]}
+                                  "files": ["a.txt", "sub/b.txt"],
+                                  "records": {k: {"size": 1, "sha256": h} for k, h in sha.items()}}
     _publish(out, {"a.txt": "3"})  # the earlier output goes entirely, sub/ included
     assert _listing(out) == ["a.txt", MANIFEST] and (out / "a.txt").read_text(encoding="utf-8") == "3"
     (tmp_path / "empty").mkdir()

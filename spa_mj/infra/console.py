@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-__all__ = ["MAX_WORKERS", "UsageError", "int_range", "line", "say"]
+__all__ = ["MAX_WORKERS", "UsageError", "int_range", "out_folder", "line", "say"]
 
 
 class UsageError(Exception):
@@ -34,6 +34,17 @@ def int_range(lo: int, hi: int):
         return n
 
     return parse
+
+
+def out_folder(text: str) -> str:
+    """An argparse ``type`` for ``--out``: refuses an empty name and control characters
+    (one line, exit 2), which would otherwise mean the default folder or a garbled one."""
+    from spa_mj.infra.folders import bad_folder_name
+
+    why = bad_folder_name(text)
+    if why:
+        raise argparse.ArgumentTypeError(why)
+    return text
 
 
 _CONTROL = ({c: f"\\x{c:02x}" for c in (*range(32), 0x7F, 0x85)} | {0x2028: "\\u2028", 0x2029: "\\u2029"}

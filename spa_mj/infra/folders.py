@@ -7,8 +7,10 @@ the tool uses three hidden names, all its own:
 ``.DIR.spa-mj-lock``
     The claim. A writer holds an exclusive ``flock`` on this file for as long
     as it writes ``DIR``; the kernel drops the lock when the process dies
-    (even by ``kill -9``), so a claim never outlives its writer. A second
-    writer of the same ``DIR`` is refused at once (exit 2), never queued.
+    (even by ``kill -9``), and forked pool workers close their inherited
+    copy and die with their parent (:mod:`spa_mj.infra.claim`), so a claim
+    never outlives its writer. A second writer of the same ``DIR`` is
+    refused at once (exit 2), never queued.
 ``.DIR.spa-mj-tmp-*``
     The folder being written, renamed to ``DIR`` when complete.
 ``.DIR.spa-mj-old-*``
@@ -18,32 +20,40 @@ Whoever holds the claim on ``DIR`` knows that any ``.DIR.spa-mj-tmp-*`` or
 ``.DIR.spa-mj-old-*`` is stale (its writer died) and removes it.
 
 Every folder the tool writes holds ``manifest.json``: the kind of output
-(``run``, ``reproduce``, ``linearize``; ``sweep`` for a study folder) and the
-files written. An existing target is replaced only if it is empty, or holds a
-manifest of the same kind and nothing beyond what the manifest lists; anything
-else is refused with :class:`OutFolderError` (exit 2) before any run starts.
-Replacing removes only the listed files.
+(``run``, ``reproduce``, ``linearize``; ``sweep`` for a study folder), the
+files written and, for an :class:`atomic_folder` output, each file's size and
+SHA-256 (``records``, checked by :func:`verify_output` when a study resumes).
+An existing target is replaced only if it is empty, or holds a manifest of
+the same kind and nothing beyond what the manifest lists (a study folder's
+own file names, :func:`study_files`, count as listed even before its manifest
+is updated); anything else is refused with :class:`OutFolderError` (exit 2)
+before any run starts. Replacing removes only the listed files.
+
+Durability: every file of an :class:`atomic_folder` output and the folder
+itself are fsynced before the rename that publishes it, and the parent after
+(:func:`spa_mj.infra.durable.fsync_tree`); every single file is replaced
+through :func:`spa_mj.infra.durable.write_bytes_atomic` (temporary sibling,
+fsync, rename, fsync of the folder).
 """
 
 from __future__ import annotations
 
 import errno
-import fcntl
-import json
 import os
+import re
 import secrets
 import shutil
 import sys
 import tempfile
 from pathlib import Path, PurePosixPath
 
-from spa_mj import __version__
+from spa_mj.infra.claim import Claim, ClaimRefused, try_claim
+from spa_mj.infra.durable import _umask, clean_stale_tempdirs, file_record, fsync_dir, fsync_tree, write_text_atomic
+from spa_mj.infra.manifest import (MANIFEST, OutFolderError, _files_in, _write_manifest, read_manifest,
+                                   verify_output)
 
 __all__ = ["MANIFEST", "KINDS", "OutFolderError", "atomic_folder", "study_folder", "read_manifest",
-           "clean_stale_in", "write_text_atomic"]
-
-MANIFEST = "manifest.json"
-"""Name of the manifest inside every folder the tool writes."""
+           "clean_stale_in", "write_text_atomic", "verify_output", "study_files", "note_written", "bad_folder_name"]
 
 KINDS = ("run", "reproduce", "linearize")
 """Kinds of :func:`atomic_folder` outputs (``sweep`` is :class:`study_folder`'s)."""
@@ -55,110 +65,9 @@ _STUDY_FILES = {"sweep": _SWEEP_FILES}
 """Files a study folder of each kind may hold beside ``runs/`` (``tune`` registers its own)."""
 
 
-class OutFolderError(ValueError):
-    """An output folder that must not or cannot be written (a bad input: exit 2)."""
-
-
 # -------------------------------------------------------------- the claim
 
-
-class _Claim:
-    """Exclusive claim on writing ``target``: an ``flock`` on ``.NAME.spa-mj-lock``.
-
-    After locking, the lock file's inode is compared with the one now at its
-    path: a releaser unlinks the file before unlocking, so a process that
-    locked an unlinked inode retries on the new file instead of sharing it.
-    """
-
-    def __init__(self, target: Path):
-        self.target = target
-        self.path = target.parent / f".{target.name}{_LOCK}"
-        self.fd: int | None = None
-
-    def acquire(self) -> "_Claim":
-        for _ in range(100):
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NONBLOCK, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError as exc:
-                os.close(fd)
-                if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                    raise OutFolderError(f"{self.target} is being written by another spa-mj process") from None
-                raise
-            try:
-                st = os.stat(self.path)
-            except FileNotFoundError:
-                st = None
-            mine = os.fstat(fd)
-            if st is not None and (st.st_ino, st.st_dev) == (mine.st_ino, mine.st_dev):
-                self.fd = fd
-                return self
-            os.close(fd)  # locked a file its holder had already unlinked: retry
-        raise OutFolderError(f"{self.target} is being written by another spa-mj process")
-
-    def release(self) -> None:
-        if self.fd is None:
-            return
-        try:
-            os.unlink(self.path)
-        except OSError:
-            pass
-        os.close(self.fd)
-        self.fd = None
-
-
-def _try_claim(target: Path) -> _Claim | None:
-    """The claim on ``target`` if nobody holds it, else None."""
-    try:
-        return _Claim(target).acquire()
-    except (OutFolderError, OSError):
-        return None
-
-
-# ---------------------------------------------------------------- manifest
-
-
-def read_manifest(folder: str | Path) -> dict | None:
-    """The manifest of ``folder`` (``{"kind", "files", ...}``), None when it has none.
-
-    Raises
-    ------
-    OutFolderError
-        The manifest exists but is not a valid spa-mj manifest.
-    """
-    p = Path(folder) / MANIFEST
-    if not p.is_file() or p.is_symlink():
-        return None
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        doc = None
-    ok = (isinstance(doc, dict) and isinstance(doc.get("kind"), str) and isinstance(doc.get("files"), list)
-          and all(isinstance(f, str) and _safe_relative(f) for f in doc["files"]))
-    if not ok:
-        raise OutFolderError(f"{folder}: {MANIFEST} is not a spa-mj manifest; refusing to replace the folder")
-    return doc
-
-
-def _safe_relative(rel: str) -> bool:
-    pp = PurePosixPath(rel)
-    return bool(rel) and not pp.is_absolute() and ".." not in pp.parts and "\\" not in rel
-
-
-def _write_manifest(folder: Path, kind: str, files: list[str]) -> None:
-    doc = {"written_by": f"spa-mj {__version__}", "kind": kind, "files": sorted(files)}
-    write_text_atomic(folder / MANIFEST, json.dumps(doc, indent=2) + "\n")
-
-
-def _files_in(folder: Path) -> list[str]:
-    """Relative POSIX paths of every file under ``folder`` except the manifest."""
-    out = []
-    for dirpath, _dirs, files in os.walk(folder):
-        for f in files:
-            rel = (Path(dirpath) / f).relative_to(folder).as_posix()
-            if rel != MANIFEST:
-                out.append(rel)
-    return out
+_Claim, _try_claim = Claim, try_claim  # (spa_mj.infra.claim)
 
 
 def _is_tool_temp(name: str) -> bool:
@@ -181,6 +90,7 @@ def _foreign(folder: Path, kind: str) -> str | None:
         return f"holds a spa-mj '{man['kind']}' output, not a '{kind}' one"
     listed = set(man["files"]) | {MANIFEST}
     if kind in _STUDY_FILES:
+        listed |= set(study_files(folder, kind, existing=False))  # its own names, listed yet or not
         for entry in os.scandir(folder):
             if entry.name == "runs" and entry.is_dir(follow_symlinks=False):
                 for point in os.scandir(entry.path):
@@ -276,10 +186,20 @@ def clean_stale_in(folder: Path) -> None:
 # ------------------------------------------------------------ the folders
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
+_CONTROL = re.compile(r"[\x00-\x1f\x7f\x85\u2028\u2029]")
+
+
+def bad_folder_name(name) -> str | None:
+    """Why ``name`` cannot name an output folder (empty, or holding control characters), or None."""
+    try:
+        text = os.fsdecode(name)
+    except (TypeError, ValueError):
+        return f"{name!r:.60}: not a folder name"
+    if not text:
+        return "an empty name is not a folder (give a name, or leave the option out)"
+    if _CONTROL.search(text):
+        return f"{text.encode('unicode_escape').decode('ascii')[:80]!r}: a folder name with control characters"
+    return None
 
 
 class _Claimed:
@@ -292,6 +212,9 @@ class _Claimed:
         self.made: list[Path] = []
 
     def _open(self) -> Path:
+        why = bad_folder_name(self.given)
+        if why:
+            raise OutFolderError(why)
         try:
             t = Path(os.fsdecode(self.given)).resolve()
         except (OSError, ValueError, RuntimeError) as exc:
@@ -315,6 +238,9 @@ class _Claimed:
         except OutFolderError:
             self._close()
             raise
+        except ClaimRefused as exc:
+            self._close()
+            raise OutFolderError(str(exc)) from None
         except (OSError, ValueError) as exc:
             self._close()
             where = getattr(exc, "filename", None) or t
@@ -401,7 +327,9 @@ class atomic_folder(_Claimed):
     def _commit(self) -> None:
         t = self.target
         self.files = sorted(_files_in(self.tmp))
-        _write_manifest(self.tmp, self.kind, self.files)
+        records = {rel: file_record(self.tmp / rel) for rel in self.files}
+        _write_manifest(self.tmp, self.kind, self.files, records=records)
+        fsync_tree(self.tmp)  # every file and folder durable before the rename publishes them
         why = _foreign(t, self.kind)  # re-checked: something may have appeared during the run
         if why:
             kept = t.with_name(f"{t.name}.new-{secrets.token_hex(3)}")
@@ -417,6 +345,7 @@ class atomic_folder(_Claimed):
             if old is not None:
                 os.rename(old, t)
             raise
+        fsync_dir(t.parent)
         if old is not None:
             _remove_output(old)
 
@@ -434,29 +363,54 @@ class study_folder(_Claimed):
     ``kind`` (default ``sweep``) and ``files``, the names the study may hold
     beside ``runs/``, let another study command (``spa-mj tune``) use the same
     folder discipline under its own kind.
+
+    ``identity`` (a string, e.g. a hash of the study file's base, ``[set]``
+    and varied keys) and ``source`` (the study file, for messages) are
+    recorded in the manifest; a folder holding a study of another identity is
+    refused (exit 2) with one line naming that study's file. Entering also
+    removes the stale private temporary folders of dead processes
+    (:func:`spa_mj.infra.durable.clean_stale_tempdirs`).
     """
 
-    def __init__(self, target: str | os.PathLike, kind: str = "sweep", files: tuple[str, ...] | None = None):
+    def __init__(self, target: str | os.PathLike, kind: str = "sweep", files: tuple[str, ...] | None = None,
+                 identity: str | None = None, source: str | None = None):
         if files is not None:
             _STUDY_FILES[kind] = tuple(files)
         elif kind not in _STUDY_FILES:
             raise ValueError(f"study_folder kind {kind!r} has no file list")
         super().__init__(target, kind)
+        self.identity, self.source = identity, source
 
     def __enter__(self) -> Path:
         t = self._open()
         try:
+            man = read_manifest(t) if t.is_dir() else None
+            have = (man or {}).get("study")
+            have = have if isinstance(have, dict) else {}
+            if self.identity is not None and have.get("identity") not in (None, self.identity):
+                raise OutFolderError(f"{t}: holds another study (of {str(have.get('source'))[:200]}: its base, "
+                                     "[set] or varied keys differ); use another --out")
+            if self.identity is None and have:
+                self.identity, self.source = have.get("identity"), have.get("source")
             if not t.exists():
                 t.mkdir()
                 self.made.append(t)
+            self._manifest()  # before anything else is written, so that a kill leaves a resumable folder
             (t / "runs").mkdir(exist_ok=True)
-            _write_manifest(t, self.kind, _study_files(t, self.kind))
             for folder in (t, t / "runs"):
                 clean_stale_in(folder)
+            clean_stale_tempdirs()
+        except OutFolderError:
+            self._close()
+            raise
         except OSError as exc:
             self._close()
             raise OutFolderError(f"{t}: cannot write there ({exc.strerror or exc})") from None
         return t
+
+    def _manifest(self) -> None:
+        study = {"identity": self.identity, "source": self.source} if self.identity is not None else None
+        _write_manifest(self.target, self.kind, study_files(self.target, self.kind), study=study)
 
     def __exit__(self, exc_type, exc, tb):
         try:
@@ -464,7 +418,7 @@ class study_folder(_Claimed):
             self.made = []
             if os.path.isdir(t / "runs"):
                 clean_stale_in(t / "runs")  # what a worker process killed mid-point left behind
-            _write_manifest(t, self.kind, _study_files(t, self.kind))
+            self._manifest()
         except OSError:
             if exc_type is None:
                 raise
@@ -473,27 +427,22 @@ class study_folder(_Claimed):
         return False
 
 
-def _study_files(t: Path, kind: str) -> list[str]:
-    """The files of a study folder the tool wrote: its kind's files (the summaries)
-    and the study figures ``study_<metric>.png``."""
-    out = [f for f in _STUDY_FILES[kind] if (t / f).is_file()]
+def note_written(folder: str | Path) -> None:
+    """Update the manifest of the study folder ``folder`` (claimed by this process) to list the
+    study files now in it: called as each is written, so that the manifest is never behind."""
+    folder = Path(folder)
+    man = read_manifest(folder)
+    if man is None or man["kind"] not in _STUDY_FILES:
+        raise OutFolderError(f"{folder}: not a study folder")
+    _write_manifest(folder, man["kind"], study_files(folder, man["kind"]), study=man.get("study"))
+
+
+def study_files(t: Path, kind: str, existing: bool = True) -> list[str]:
+    """The files of a study folder the tool writes: its kind's files (the summaries), and
+    the study figures ``study_<metric>.png``; with ``existing`` only those present."""
+    out = [f for f in _STUDY_FILES[kind] if not existing or (t / f).is_file()]
     for entry in os.scandir(t):
         name = entry.name
         if name.startswith(_STUDY_FIGURE[0]) and name.endswith(_STUDY_FIGURE[1]) and entry.is_file(follow_symlinks=False):
             out.append(name)
     return sorted(out)
-
-
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` through a temporary sibling renamed into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{_TMP}", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    finally:
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
-    return path

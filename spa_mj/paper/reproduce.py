@@ -171,7 +171,7 @@ def _eps_figure(plt, rows: list[dict], out: Path) -> None:
 
 
 def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, plots: bool = True,
-              progress=print, quiet: bool = False) -> list[dict]:
+              progress=None, quiet: bool = False) -> list[dict]:
     """Run :data:`RUNS` on ``engine`` and write the study folder ``out`` (complete or absent).
 
     Every run's scenario is resolved and checked, and ``out`` claimed, before
@@ -180,8 +180,10 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
 
     Parameters
     ----------
-    progress : callable
-        Receives one line per finished run (its metrics), unless ``quiet``.
+    progress : callable, optional
+        Receives one line per finished run (its metrics), unless ``quiet``; by
+        default the lines go through the progress writer (stderr, above the
+        bar on a terminal, so that they never glue onto it).
     quiet : bool
         No progress output at all (neither the per-run lines nor the
         :class:`spa_mj.infra.progress.Progress` counter on stderr).
@@ -214,7 +216,7 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
             bar.update("diverged" if rec.diverged else "ok")
             status = f"DIVERGED at t = {fmt(rec.diverged_at)} s" if rec.diverged else "ok"
             if not quiet:
-                progress(f"{run.name:16s} rms e = {fmt(doc['rms_error_ss'])} rad  max|u| = "
+                (progress or bar.write)(f"{run.name:16s} rms e = {fmt(doc['rms_error_ss'])} rad  max|u| = "
                          f"{fmt(doc['max_abs_u'])} N m  ({rec.wall_time_s:.1f} s, {status})")
         if plots:
             _figures(records, tmp, rows)

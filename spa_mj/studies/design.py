@@ -25,7 +25,8 @@ import numpy as np
 
 from spa_mj.infra.errors import ScenarioError
 
-__all__ = ["MAX_POINTS", "MAX_SEED", "grid_points", "random_points", "base_and_set", "read_base", "DISTRIBUTIONS"]
+__all__ = ["MAX_POINTS", "MAX_SEED", "grid_points", "random_points", "base_and_set", "read_base", "study_identity",
+           "DISTRIBUTIONS"]
 
 MAX_POINTS = 10_000
 """Largest number of points one sweep may ask for (grid product or ``random.n``)."""
@@ -71,12 +72,26 @@ def base_and_set(p: Path, raw: dict, what: str) -> tuple[str | None, dict]:
 
 def read_base(p: Path, base: str | None) -> tuple[dict, str]:
     """The tables of the study file ``p``'s base scenario (``{}``: the built-in defaults) and
-    where they come from, for messages."""
+    where they come from, for messages. A base that cannot be read is reported with the
+    study file that names it."""
     from spa_mj.infra.tomlfile import read_toml
 
     base_path = p.parent / base if base else None
-    base_raw = read_toml(base_path, "scenario file") if base_path else {}
+    try:
+        base_raw = read_toml(base_path, "scenario file") if base_path else {}
+    except ScenarioError as exc:
+        raise ScenarioError(f"{p}: base = {json.dumps(base)[:200]}: {exc}") from None
     return base_raw, str(base_path) if base_path else "<defaults>"
+
+
+def study_identity(base_raw: dict, fixed: dict, keys) -> str:
+    """What makes two study files the same study: 16 hex digits of the SHA-256 of the base
+    scenario's tables, the ``[set]`` and the varied keys (sorted). The values of the design
+    are not part of it, so that a grid extended or a random draw enlarged resumes."""
+    import hashlib
+
+    text = json.dumps({"base": base_raw, "set": fixed, "keys": sorted(map(str, keys))}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 def _number(v) -> float | None:

@@ -9,7 +9,9 @@ complete results folder or absent (docs/studies.md#executors):
 ``process``
     Each point in a worker process (``workers`` of them; with one worker
     still a child process, never this one). The worker writes the point's
-    folder.
+    folder. A worker closes its inherited copy of the study's claim and
+    exits when this process dies (:mod:`spa_mj.infra.claim`), so a
+    ``kill -9`` of this process alone leaves the study free to resume.
 ``threads``
     MuJoCo points on ``workers`` threads of this process
     (:func:`spa_mj.engines.mujoco.batch.iter_batch`, native callbacks, each
@@ -27,8 +29,10 @@ complete results folder or absent (docs/studies.md#executors):
     Each point a task on a ``dask.distributed`` cluster: the one at
     ``scheduler`` (``tcp://HOST:PORT``), or a local one of ``workers`` worker
     processes with one thread each. The worker runs the point and writes its
-    results folder into a private temporary folder, returns the folder's
-    files (a few MB for a 20 s run) and removes it; **this process (the
+    results folder into a private temporary folder (named with the worker's
+    pid and start time: one left by a killed worker is removed by the next
+    point on that machine), returns the folder's files (a few MB for a 20 s
+    run) and removes it; **this process (the
     client) writes every point's folder**, so no filesystem is shared with
     the workers. A worker that dies mid-point has its task re-run by the
     scheduler on another worker (up to ``distributed.scheduler.allowed-failures``
@@ -51,8 +55,6 @@ from __future__ import annotations
 import os
 import re
 import secrets
-import shutil
-import tempfile
 import threading
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -206,7 +208,11 @@ def _processes(jobs: list, workers: int):
     """``jobs`` in ``min(workers, len(jobs))`` worker processes (always child processes)."""
     if not jobs:
         return
-    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs)))) as pool:
+    from spa_mj.infra.claim import worker_init
+
+    # a forked worker drops its inherited copy of the study's claim and dies with this process
+    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), initializer=worker_init,
+                             initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(_run_one, job): job for job in jobs}
         for fut in as_completed(futures):
             try:
@@ -326,19 +332,20 @@ def _dask_point(scenario, plots: bool, version: str) -> dict:
     if version != __version__:
         return {"error": f"the dask worker runs spa-mj {__version__}, the client {version}: install the same "
                          "version everywhere"}
+    from spa_mj.infra.durable import clean_stale_tempdirs, private_tempdir
+
     with _RUN_LOCK:
-        tmp = Path(tempfile.mkdtemp(prefix="spa-mj-point-"))
+        clean_stale_tempdirs()  # the folders of this machine's points whose worker was killed
         try:
-            doc = _run_into(scenario, tmp, plots)
-            files = {}
-            for dirpath, _dirs, names in os.walk(tmp):
-                for name in names:
-                    p = Path(dirpath) / name
-                    files[p.relative_to(tmp).as_posix()] = p.read_bytes()
+            with private_tempdir("spa-mj-point-") as tmp:
+                doc = _run_into(scenario, tmp, plots)
+                files = {}
+                for dirpath, _dirs, names in os.walk(tmp):
+                    for name in names:
+                        p = Path(dirpath) / name
+                        files[p.relative_to(tmp).as_posix()] = p.read_bytes()
         except Exception as exc:  # one bad point must not abort the study
             return {"error": _error_text(exc)}
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
     return {"doc": doc, "files": files}
 
 

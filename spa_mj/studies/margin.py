@@ -42,7 +42,8 @@ The command (:mod:`spa_mj.studies.margin_command`) runs them through
 ``--workers`` with ``--executor``; the bisection one run at a time in this
 process). With ``--out DIR`` the folder holds ``margin.json`` and one
 complete results folder per evaluation under ``runs/``; without it the runs'
-folders are written to a private temporary folder that is removed at the end.
+folders are written to a private temporary folder that is removed at the end
+(one left by a killed search is removed by the next study on that machine).
 
 Exit status: 0 when the search completed, 1 when an evaluation failed (it
 raised) or the reference run of a relative limit did not give a number, 2

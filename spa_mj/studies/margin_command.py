@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -93,6 +92,8 @@ def _check_key(sc, key: str) -> float:
 
 def add_arguments(p) -> None:
     """The options of ``spa-mj margin``."""
+    from spa_mj.infra.console import out_folder
+
     p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in paper defaults)")
     p.add_argument("--key", required=True, help="dotted scenario key to vary, e.g. plant.backlash")
     p.add_argument("--metric", default="rms_error_ss", help=f"metric to bound (default rms_error_ss; one of "
@@ -114,7 +115,8 @@ def add_arguments(p) -> None:
     p.add_argument("--workers", default="1", help="workers for the coarse grid, 1..64 (default 1)")
     p.add_argument("--executor", choices=("process", "threads", "batch", "serial", "dask"), default=None,
                    help="executor of the coarse grid (default: serial with 1 worker, else process)")
-    p.add_argument("--out", help="folder for margin.json and every evaluation's results folder (default: none)")
+    p.add_argument("--out", type=out_folder,
+                   help="folder for margin.json and every evaluation's results folder (default: none)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -270,7 +272,10 @@ def run(args) -> int:
     if args.out:
         ctx = study_folder(args.out, kind="margin", files=("margin.json",))
     else:
-        ctx = tempfile.TemporaryDirectory(prefix="spa-mj-margin-")
+        from spa_mj.infra.durable import clean_stale_tempdirs, private_tempdir
+
+        clean_stale_tempdirs()  # the runs of a margin search killed earlier on this machine
+        ctx = private_tempdir("spa-mj-margin-")
     with ctx as folder, Progress(total, "margin", quiet=args.quiet) as bar:
         folder = Path(folder)
         (folder / "runs").mkdir(exist_ok=True)

@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 __all__ = ["METRIC_UNITS", "key_unit", "build_study_figure", "write_study_figures"]
@@ -50,7 +48,6 @@ METRIC_UNITS = {
     "lost_track_at": "s",
 }
 
-_TMP = ".spa-mj-tmp-"  # spa_mj.infra.folders' temporary marker: a killed write is cleaned up as stale
 _DIV_COLOR, _FAIL_COLOR = "tab:red", "black"
 
 
@@ -465,15 +462,9 @@ def build_study_figure(rows: list[dict], design: dict, metric: str = "rms_error_
 
 
 def _save_atomic(fig, path: Path, dpi: int) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{_TMP}", suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
+    from spa_mj.infra.durable import save_figure_atomic
+
+    save_figure_atomic(fig, path, dpi=dpi)
 
 
 def write_study_figures(folder: Path, rows: list[dict], design: dict,

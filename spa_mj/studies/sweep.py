@@ -50,10 +50,11 @@ import io
 import json
 from pathlib import Path
 
-from spa_mj.studies.design import MAX_POINTS, MAX_SEED, _show, base_and_set, grid_points, random_points, read_base
+from spa_mj.studies.design import (MAX_POINTS, MAX_SEED, _show, base_and_set, grid_points, random_points, read_base,
+                                   study_identity)
 from spa_mj.infra.errors import ScenarioError
 from spa_mj.studies.executors import METRIC_COLUMNS, ExecutorError, _execute, execute, open_dask
-from spa_mj.infra.folders import read_manifest, study_folder, write_text_atomic
+from spa_mj.infra.folders import note_written, read_manifest, study_folder, verify_output, write_text_atomic
 from spa_mj.infra.progress import Progress
 from spa_mj.studies.stats import study_stats
 
@@ -114,6 +115,7 @@ def load_design(path: str | Path) -> tuple[list[tuple[dict, object]], dict]:
     points, design = grid_points(p, raw["grid"]) if "grid" in raw else random_points(p, raw["random"])
 
     base_raw, where = read_base(p, base)
+    design["identity"] = study_identity(base_raw, fixed, design["keys"])
     out = []
     for i, point in enumerate(points):
         overrides = [*fixed.items(), *point.items()]  # parsed (key, value) pairs, applied in order
@@ -128,12 +130,15 @@ def load_design(path: str | Path) -> tuple[list[tuple[dict, object]], dict]:
 
 
 def _done(folder: Path, scenario) -> dict | None:
-    """The metrics of a complete point folder holding ``scenario``'s output, else None."""
+    """The metrics of a complete point folder holding ``scenario``'s output, else None (also
+    when a file differs from the size and hash recorded when it was written: rerun)."""
     from spa_mj.scenario import load_scenario
 
     try:
         man = read_manifest(folder)
         if man is None or man["kind"] != "run" or "metrics.json" not in man["files"]:
+            return None
+        if verify_output(folder) is not None:
             return None
         if point_id(load_scenario(folder / "scenario.toml")) != point_id(scenario):
             return None
@@ -191,7 +196,7 @@ def run_sweep(path: str | Path, out: str | Path, workers: int = 1, executor: str
     elif scheduler is not None:
         raise ExecutorError("--scheduler is for --executor dask")
     try:
-        with study_folder(out) as study:
+        with study_folder(out, identity=design["identity"], source=str(Path(path).resolve())) as study:
             ordered = _run_points(study, points, ids, design, workers, executor, scheduler, client, plots,
                                   progress, quiet)
     finally:
@@ -266,6 +271,7 @@ def _study_figures(study: Path, rows: list[dict], design: dict, say) -> None:
     if design["kind"] == "grid":
         spec["values"] = design["values"]
     write_study_figures(study, rows, spec, metrics=("rms_error_ss",))
+    note_written(study)
 
 
 def _cell(v):
@@ -285,3 +291,4 @@ def _write_summary(out: Path, rows: list[dict], design: dict) -> None:
     doc = {"points": rows, "stats": study_stats(rows, metrics, keys=keys)}
     write_text_atomic(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
     write_text_atomic(out / "summary.csv", buf.getvalue())
+    note_written(out)  # the manifest lists the summaries as soon as they exist

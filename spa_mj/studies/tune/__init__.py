@@ -7,9 +7,10 @@ trials of a seeded TPE sampler and writes the study folder ``DIR``
 
 ``study.db``
     The Optuna study (SQLite). A second invocation with the same tuning file
-    resumes it and adds ``N`` more trials; a folder holding the study of
-    another tuning problem is refused (exit 2), and so is a folder another
-    spa-mj process is writing.
+    resumes it: it first finishes the trials an interrupted invocation left
+    running, then adds ``N`` more (``--trials 0``: only the stale ones); a
+    folder holding the study of another tuning problem is refused (exit 2),
+    and so is a folder another spa-mj process is writing.
 ``trials.csv``
     Every trial of every invocation (:func:`spa_mj.studies.tune.output.write_trials_csv`).
 ``best.toml``
@@ -41,7 +42,7 @@ EXECUTORS = ("process", "threads", "batch", "serial", "dask")
 
 
 def tune(path, out, trials: int, workers: int = 1, executor: str = "process", scheduler: str | None = None,
-         quiet: bool = False, progress=print) -> dict:
+         quiet: bool = False, progress=None) -> dict:
     """Run ``trials`` more trials of the tuning file ``path`` into the study folder ``out``.
 
     Parameters
@@ -51,7 +52,8 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
     out : str or Path
         The study folder (absent, empty, or this tuning problem's earlier study).
     trials : int
-        New trials, 1..:data:`MAX_TRIALS`.
+        New trials, 0..:data:`MAX_TRIALS` (0: only finish the trials an
+        interrupted invocation left running; ``out`` must hold a study).
     workers : int
         Trials asked per batch, and the executor's workers.
     executor : {"process", "threads", "batch", "serial", "dask"}
@@ -60,8 +62,9 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
         Address of a dask scheduler (``executor="dask"``).
     quiet : bool
         No progress output.
-    progress : callable
-        Receives one line per trial (unless ``quiet``).
+    progress : callable, optional
+        Receives one line per trial (unless ``quiet``); by default the lines
+        go through the progress writer (above the bar on a terminal, stderr).
 
     Returns
     -------
@@ -80,8 +83,8 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
     from spa_mj.studies.tune.spec import load_tuning
     from spa_mj.studies.tune.study import open_study, run_trials
 
-    if isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_TRIALS:
-        raise ScenarioError(f"--trials must be an integer from 1 to {MAX_TRIALS}, got {trials!r:.40}")
+    if isinstance(trials, bool) or not isinstance(trials, int) or not 0 <= trials <= MAX_TRIALS:
+        raise ScenarioError(f"--trials must be an integer from 0 to {MAX_TRIALS}, got {trials!r:.40}")
     if executor not in EXECUTORS:
         raise ScenarioError(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r:.40}")
     if scheduler is not None and executor != "dask":
@@ -90,6 +93,9 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
     if trials * len(spec.variants) > MAX_RUNS:
         raise ScenarioError(f"{spec.path}: {trials} trials x {len(spec.variants)} variants = "
                             f"{trials * len(spec.variants)} runs, more than the limit of {MAX_RUNS} per invocation")
+    if trials == 0 and not (Path(out) / "study.db").is_file():
+        raise ScenarioError(f"--trials 0 finishes the stale trials of an earlier study, and {out} holds no study")
+    from spa_mj.infra.folders import note_written
     from spa_mj.infra.progress import Progress
     with study_folder(out, "tune", FILES) as folder:
         study = open_study(folder / "study.db", spec.identity())
@@ -98,32 +104,37 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
         names = [p.name for p in spec.space]
 
         with Progress(trials + stale, "tune", quiet=quiet) as bar:
+            say = progress if progress is not None else bar.write
+
             def said(res):
                 bar.update(res["status"])
                 if not quiet:
                     params = ", ".join(f"{n}={res['params'][n]!r}" for n in names)
                     val = f"{res['value']:.6g}" if res["status"] == "ok" else f"inf ({res['error']})"
-                    progress(f"trial {res['number']:4d}: {val}   {params}"[:300])
+                    say(f"trial {res['number']:4d}: {val}   {params}"[:300])
 
             try:
                 told = run_trials(spec, study, trials, folder / "runs", workers, executor, scheduler, on_trial=said)
             finally:  # also on an interruption: the trials told so far (the next invocation finishes the rest)
                 write_trials_csv(study, spec, folder)
+                note_written(folder)
         best = write_best(study, spec, folder)
         write_figures(study, spec, folder)
+        note_written(folder)
     return {"trials": len(study.trials), "before": before, "new": told, "folder": Path(out),
             "best": None if best is None else {"number": best.number, "value": best.value, "params": best.params}}
 
 
 def add_arguments(parser) -> None:
     """The options of ``spa-mj tune``."""
-    from spa_mj.infra.console import MAX_WORKERS, int_range
+    from spa_mj.infra.console import MAX_WORKERS, int_range, out_folder
 
     parser.add_argument("tuning", help="tuning TOML file (docs/tuning.md)")
-    parser.add_argument("--trials", type=int_range(1, MAX_TRIALS), required=True, metavar="N",
-                        help=f"trials to add to the study, 1..{MAX_TRIALS}")
-    parser.add_argument("--out", help="study folder (default: results/tune-<file>); an earlier study of the same "
-                                      "file is resumed")
+    parser.add_argument("--trials", type=int_range(0, MAX_TRIALS), required=True, metavar="N",
+                        help=f"trials to add to the study, 0..{MAX_TRIALS} (0: only finish the trials an "
+                             "interrupted invocation left running)")
+    parser.add_argument("--out", type=out_folder, help="study folder (default: results/tune-<file>); an earlier "
+                                                       "study of the same file is resumed")
     parser.add_argument("--workers", type=int_range(1, MAX_WORKERS), default=1,
                         help="trials per batch and parallel workers (default 1)")
     parser.add_argument("--executor", choices=EXECUTORS, default="process",

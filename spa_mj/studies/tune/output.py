@@ -1,8 +1,8 @@
 """What ``spa-mj tune`` writes: ``trials.csv``, ``best.toml`` and the two figures.
 
-Every file is written to a temporary name in the study folder and renamed
-into place, so a reader sees the previous version or the new one, never half
-of one. All of them are derived from the study database alone, so they list
+Every file is written to a temporary name in the study folder, fsynced and
+renamed into place (:func:`spa_mj.infra.durable.write_bytes_atomic`), so a
+reader sees the previous version or the new one, never half of one. All of them are derived from the study database alone, so they list
 every trial of every invocation.
 """
 
@@ -12,11 +12,9 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
-from spa_mj.infra.folders import write_text_atomic
+from spa_mj.infra.durable import save_figure_atomic, write_text_atomic
 
 __all__ = ["FILES", "write_trials_csv", "best_trial", "write_best", "write_figures"]
 
@@ -100,15 +98,7 @@ def write_best(study, spec, folder: Path):
 
 
 def _save(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.spa-mj-tmp-", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
+    save_figure_atomic(fig, path, dpi=110)
 
 
 def importances(study) -> dict[str, float]:

@@ -53,10 +53,14 @@ def open_study(db: Path, identity: str):
     existed = db.exists()
     try:
         storage = optuna.storages.RDBStorage(f"sqlite:///{db}")
-        if existed:
-            study = optuna.load_study(study_name=STUDY_NAME, storage=storage)
-        else:
-            study = optuna.create_study(study_name=STUDY_NAME, storage=storage, direction="minimize")
+        names = [s.study_name for s in storage.get_all_studies()]
+        if names and names != [STUDY_NAME]:
+            raise ValueError(f"holds the studies {', '.join(names)[:80]}")
+        # no study yet: a first invocation killed between SQLite creating the tables and Optuna adding
+        # the study (a kill in a SQLite write is rolled back by SQLite itself, from study.db-journal)
+        study = optuna.create_study(study_name=STUDY_NAME, storage=storage, direction="minimize",
+                                    load_if_exists=True)
+        if study.user_attrs.get("identity") is None and not study.trials:  # killed before the identity was set
             study.set_user_attr("identity", identity)
     except Exception as exc:  # sqlalchemy / optuna errors of a foreign or damaged file
         if not existed and db.exists():
