@@ -204,6 +204,8 @@ def test_a_killed_worker_has_its_point_run_again(dask_cluster, tmp_path):
                      "--quiet"]) == 0
     _same_points(tmp_path / "d", tmp_path / "p")
     _no_temporaries(tmp_path / "d", tmp_path / "d" / "runs")
+    # the killed worker's private folder was removed by the next point on this machine
+    assert [n for n in os.listdir(tmpdir) if n.startswith("spa-mj-point-")] == []
 
 
 def test_local_cluster_and_a_point_whose_worker_dies_for_good(tmp_path, monkeypatch):
