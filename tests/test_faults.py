@@ -24,7 +24,7 @@ import pytest
 from spa_mj import cli
 from tests.conftest import REPO
 
-SHORT = '[set]\n"sim.t_final" = 2.0\n"sim.t_steady" = 1.0\n'
+SHORT = '[set]\n"sim.t_final" = 0.5\n"sim.t_steady" = 0.25\n'
 TWENTY = '[set]\n"sim.t_final" = 20.0\n"sim.t_steady" = 10.0\n'
 QUIET = {"quiet": True}
 
@@ -32,14 +32,18 @@ TUNE = """
 seed = 3
 objective = "rms_error_ss"
 [set]
-"sim.t_final" = 2.0
-"sim.t_steady" = 1.0
+"sim.t_final" = 0.5
+"sim.t_steady" = 0.25
 "sim.x0" = [0.0, 0.0, 0.0, 0.0]
 "disturbance.kind" = "none"
 "controller" = {kind = "pid", kp = 5.0, ki = 1.0}
 [space]
 "reference.amplitude" = {low = 0.2, high = 2.0}
 """
+
+
+TUNE_2S = TUNE.replace('"sim.t_final" = 0.5', '"sim.t_final" = 2.0')
+"""The tuning problem with 2 s runs, for the kills that need a study still running."""
 
 
 def _write(folder: Path, body: str, name: str = "sw.toml") -> Path:
@@ -154,7 +158,7 @@ def test_kill_9_of_the_main_process_alone_frees_the_study_within_10_s(tmp_path, 
 def test_kill_9_of_tune_main_process_alone_frees_the_study_within_10_s(tmp_path):
     import psutil
 
-    tune = _write(tmp_path, TUNE, "t.toml")
+    tune = _write(tmp_path, TUNE_2S, "t.toml")
     out = tmp_path / "T"
     p = _spawn(["tune", str(tune), "--trials", "40", "--workers", "2", "--executor", "process", "--out", str(out),
                 "--quiet"], tmp_path)
@@ -197,6 +201,7 @@ def test_kill_9_of_the_process_group_resumes_and_cleans_up(tmp_path):
 # --------------------------------------------- 2. the summary written, the manifest not yet
 
 
+@pytest.mark.slow
 def test_a_study_killed_after_its_summary_but_before_its_manifest_resumes(tmp_path):
     from spa_mj.studies.sweep import run_sweep
 
@@ -251,6 +256,7 @@ def test_kill_9_during_summary_and_figure_writing_resumes(tmp_path):
 # --------------------------------------------------- 3. tune killed in its first invocation
 
 
+@pytest.mark.slow
 def test_tune_resumes_a_first_invocation_killed_before_its_manifest_and_with_a_journal(tmp_path):
     tune = _write(tmp_path, TUNE, "t.toml")
     out = tmp_path / "T"
@@ -280,7 +286,7 @@ def test_tune_resumes_a_database_killed_before_its_study_was_created(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("moment", ["db", "first run", "first trial"])
 def test_kill_9_of_tune_in_its_first_invocation_resumes(tmp_path, moment):
-    tune = _write(tmp_path, TUNE, "t.toml")
+    tune = _write(tmp_path, TUNE_2S, "t.toml")
     out = tmp_path / "T"
     p = _spawn(["tune", str(tune), "--trials", "6", "--executor", "serial", "--out", str(out), "--quiet"], tmp_path)
     when = {"db": lambda: (out / "study.db").is_file(),
@@ -448,6 +454,7 @@ def test_folder_api_refuses_an_empty_name(tmp_path):
 # ------------------------------------------------------ 7. finishing stale trials only
 
 
+@pytest.mark.slow
 def test_tune_trials_0_finishes_the_stale_trials_only(tmp_path, capsys):
     from spa_mj.infra.folders import study_folder
     from spa_mj.studies.tune.output import FILES
@@ -571,17 +578,25 @@ def test_a_terminal_of_zero_columns_gets_plain_lines():
     from spa_mj.infra.progress import Progress
 
     master, slave = pty.openpty()
+    chunks = []
     try:
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 0, 0, 0))
-        with open(slave, "w", closefd=False) as stream:
+        with open(slave, "w") as stream:  # closes the slave: the master then reads to the end
+            assert stream.isatty()
             with Progress(2, "sweep", stream=stream) as bar:
                 bar.update("ok")
                 assert bar._bar is None
-            stream.flush()
-        text = os.read(master, 65536).decode()
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # EIO: the slave is closed and everything was read
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
     finally:
         os.close(master)
-        os.close(slave)
+    text = b"".join(chunks).decode()
     assert "sweep: 1/2 (ok 1" in text and "sweep: finished, 1/2 points" in text
 
 
