@@ -1,7 +1,7 @@
 """Durable files: atomic replacement with fsync, file records, private temporary folders.
 
-:func:`write_bytes_atomic` (and :func:`write_text_atomic`) is the one way the
-tool replaces a file: the bytes go to a temporary sibling, the file is
+:func:`write_bytes_atomic` (and :func:`write_text_atomic`, :func:`save_figure_atomic`
+for a matplotlib figure) is the one way the tool replaces a file: the bytes go to a temporary sibling, the file is
 fsynced, renamed over the target, and the folder is fsynced, so that after a
 crash (even a power loss) a reader finds the previous version or the new
 one, complete. :func:`fsync_tree` makes a whole folder durable before the
@@ -27,8 +27,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_bytes_atomic", "write_text_atomic", "fsync_dir", "fsync_tree", "file_record",
-           "private_tempdir", "clean_stale_tempdirs", "TEMP_PREFIXES"]
+__all__ = ["write_bytes_atomic", "write_text_atomic", "save_figure_atomic", "fsync_dir", "fsync_tree",
+           "file_record", "private_tempdir", "clean_stale_tempdirs", "TEMP_PREFIXES"]
 
 TEMP_PREFIXES = ("spa-mj-point-", "spa-mj-margin-")
 """The private temporary folders the tool makes in the system's temporary folder."""
