@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import untimed
+
 from spa_mj import cli
 from spa_mj.studies.sweep import run_sweep
 
@@ -126,7 +128,7 @@ def _rows(out: Path) -> list[dict]:
 def _untimed(doc: dict) -> dict:
     """``doc`` without its clock readings (``wall_time_s``, ``setup_time_s``, ...) and
     the ``resumed`` mark."""
-    return {k: v for k, v in doc.items() if not k.endswith("time_s") and k != "resumed"}
+    return {k: v for k, v in untimed(doc).items() if k != "resumed"}
 
 
 def _same_points(a: Path, b: Path) -> None:
@@ -173,6 +175,7 @@ def test_dask_cluster_gives_the_process_executors_numbers(dask_cluster, tmp_path
         assert man["kind"] == "run" and "metrics.json" in man["files"]
 
 
+@pytest.mark.slow
 def test_a_killed_worker_has_its_point_run_again(dask_cluster, tmp_path):
     """kill -9 of the worker process running a point: the scheduler hands the point to
     a worker again, the study completes with the same numbers as the process executor."""
@@ -208,6 +211,7 @@ def test_a_killed_worker_has_its_point_run_again(dask_cluster, tmp_path):
     assert [n for n in os.listdir(tmpdir) if n.startswith("spa-mj-point-")] == []
 
 
+@pytest.mark.slow
 def test_local_cluster_and_a_point_whose_worker_dies_for_good(tmp_path, monkeypatch):
     """Without --scheduler a LocalCluster of --workers processes runs the points; with
     no retry allowed, a point whose worker is killed is recorded as failed (its folder

@@ -25,7 +25,8 @@ from spa_mj import cli
 from tests.conftest import REPO
 
 SHORT = '[set]\n"sim.t_final" = 0.5\n"sim.t_steady" = 0.25\n'
-TWENTY = '[set]\n"sim.t_final" = 20.0\n"sim.t_steady" = 10.0\n'
+TWENTY = '[set]\n"sim.t_final" = 20.0\n"sim.t_steady" = 10.0\n"controller.rbf.input_scale" = "auto"\n'
+"""The paper's run 1 (engaged preset, which tracks): 20 s runs, for kills during a running study."""
 QUIET = {"quiet": True}
 
 TUNE = """

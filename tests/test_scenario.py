@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from spa_mj.scenario import (
     scenario_from_dict,
     to_toml,
 )
+from spa_mj import docgen
 from spa_mj.scenario.docs import markdown
 from spa_mj.infra.schema import Boolean, Choice, Either, Integer, ListOf, Real, is_subsection, keys_of
 from spa_mj.model.signals import DISTURBANCES
@@ -119,6 +121,7 @@ def random_raw(rng) -> dict:
     return raw
 
 
+@pytest.mark.slow
 def test_random_scenarios_round_trip(tmp_path):
     rng = np.random.default_rng(20240607)
     kinds_seen = set()
@@ -305,10 +308,14 @@ def test_work_limits_are_checked_before_anything_runs():
     assert load_scenario(None, [f"reference.frequency={w_max * 0.999!r}"]).reference.frequency > 3000
     assert "reference.frequency" in refused(f"reference.frequency={w_max * 1.001!r}")
     assert "disturbance.frequency" in refused("disturbance.frequency=1e6")
-    # MuJoCo steps: only for the MuJoCo engine
-    load_scenario(None, ["sim.timestep=1e-9"])
-    msg = refused("sim.engine=mujoco", "sim.timestep=1e-9", "sim.t_final=100", "sim.t_steady=1")
-    assert "sim.timestep" in msg and "MuJoCo steps" in msg
+    # MuJoCo steps: only for the MuJoCo engine, asked of the engine after assembly (the run pipeline)
+    from spa_mj.run.pipeline import validate
+
+    validate(load_scenario(None, ["sim.timestep=1e-9"]))
+    with pytest.raises(ScenarioError) as info:
+        validate(load_scenario(None, ["sim.engine=mujoco", "sim.timestep=1e-9", "sim.t_final=100", "sim.t_steady=1"]))
+    msg = str(info.value)
+    assert "sim.timestep" in msg and "MuJoCo steps" in msg and "\n" not in msg
     assert "sim.t_final" in refused("sim.t_final=1e6")
 
 
@@ -382,9 +389,13 @@ def test_messages_name_where_the_value_came_from(tmp_path):
 
 
 def test_docs_scenario_md_is_generated_from_the_fields():
+    """Every generated doc (spa_mj.docgen, docs/scenario.md among them) is in sync."""
+    root = Path(DOCS).resolve().parents[1]
+    gen = docgen.GENERATORS["scenario"]
+    assert (gen.path, gen.section) == ("docs/scenario.md", False) and gen.text() == markdown()
+    assert docgen.out_of_date(root) == [], "regenerate: spa-mj docs"
     with open(DOCS, encoding="utf-8") as fh:
         on_disk = fh.read()
-    assert on_disk == markdown(), "regenerate: python -m spa_mj.scenario.docs > docs/scenario.md"
     for name, f in SECTIONS.items():
         assert f"## [{name}]" in on_disk
     for registry in (CONTROLLERS, DISTURBANCES):

@@ -63,16 +63,15 @@ from pathlib import Path, PurePosixPath
 
 from spa_mj.infra.errors import ScenarioError
 from spa_mj.infra.folders import atomic_folder
+from spa_mj.run.outputs import COLUMNS, OPTIONAL_COLUMNS
 
 __all__ = ["EXECUTORS", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "ExecutorError", "execute", "open_dask",
            "check_scheduler", "one_blas_thread"]
 
 EXECUTORS = ("process", "threads", "batch", "serial", "dask")
-METRIC_COLUMNS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "control_energy", "diverged",
-                  "diverged_at", "wall_time_s")
-"""The metrics.json entries every summary row of a run point carries."""
-OPTIONAL_COLUMNS = ("lost_track", "lost_track_at", "saturated_fraction")
-"""metrics.json entries copied into the row when the run's metrics hold them."""
+METRIC_COLUMNS = tuple(n for n in COLUMNS if n != "status")
+"""The metrics.json entries every summary row of a run point carries (beside ``status``;
+:data:`spa_mj.run.outputs.COLUMNS`)."""
 
 _RUN_LOCK = threading.Lock()
 """Held by a dask task around its run: one run at a time per worker process."""
@@ -111,8 +110,7 @@ def _row(job, doc: dict | None = None, error: str | None = None) -> dict:
     if doc is None:
         row.update(status="failed", error=error or "unknown error")
         return row
-    lost = bool(doc.get("lost_track"))
-    row.update(status="diverged" if doc["diverged"] or lost else "ok", **{k: doc[k] for k in METRIC_COLUMNS},
+    row.update(status=doc["status"], **{k: doc[k] for k in METRIC_COLUMNS},
                **{k: doc[k] for k in OPTIONAL_COLUMNS if k in doc})
     return row
 
@@ -131,14 +129,11 @@ def one_blas_thread():
 
 
 def _run_into(scenario, folder: Path, plots: bool) -> dict:
-    """Run ``scenario`` (with its step check) and write its results INTO ``folder``."""
-    from spa_mj.run.assemble import assemble
-    from spa_mj.run.results import write_results
-    from spa_mj.run.stepcheck import run
+    """Run ``scenario`` through the pipeline and write its results INTO ``folder``; its metrics."""
+    from spa_mj.run.pipeline import run_into
 
     with one_blas_thread():
-        rec, extra = run(assemble(scenario))
-    return write_results(rec, scenario, folder, plots=plots, extra_metrics=extra)
+        return run_into(scenario, folder, plots=plots).metrics
 
 
 def _run_one(job) -> dict:
@@ -225,24 +220,44 @@ def _threaded(jobs: list, workers: int, driver: str = "threads"):
     """MuJoCo jobs on ``workers`` threads of this process; each point written as its run ends."""
     if not jobs:
         return
-    from spa_mj.run.assemble import assemble
     from spa_mj.engines.mujoco.batch import iter_batch
-    from spa_mj.run.results import write_results
+    from spa_mj.run.pipeline import validate
 
     with one_blas_thread():
-        yield from _threaded_rows(jobs, iter_batch([assemble(job[2]) for job in jobs], workers, driver), write_results)
+        assemblies = [validate(job[2]) for job in jobs]
+        yield from _threaded_rows(jobs, assemblies, iter_batch(assemblies, workers, driver))
 
 
-def _threaded_rows(jobs, batch, write_results):
-    for i, rec, exc in batch:
+def _threaded_rows(jobs, assemblies, batch):
+    """The rows of a batch's runs: each run's verdict and its folder.
+
+    A run whose verdict needs refinement (:func:`spa_mj.run.pipeline.would_refine`)
+    is refined after the batch has finished: the batch holds the process's
+    MuJoCo callbacks while it steps.
+    """
+    from spa_mj.run.pipeline import evaluate, would_refine
+    from spa_mj.run.results import write_results
+
+    def finish(i, rec):
         job = jobs[i]
-        if exc is None:
-            try:
-                with atomic_folder(job[3], "run") as tmp:
-                    doc = write_results(rec, job[2], tmp, plots=job[4])
-            except Exception as e:  # one bad point must not abort the study
-                exc = e
-        yield _row(job, error=_error_text(exc)) if exc is not None else _row(job, doc)
+        try:
+            rec, doc = evaluate(assemblies[i], rec)
+            with atomic_folder(job[3], "run") as tmp:
+                write_results(rec, job[2], tmp, plots=job[4], doc=doc)
+        except Exception as e:  # one bad point must not abort the study
+            return _row(job, error=_error_text(e))
+        return _row(job, doc)
+
+    later = []
+    for i, rec, exc in batch:
+        if exc is not None:
+            yield _row(jobs[i], error=_error_text(exc))
+        elif would_refine(assemblies[i], rec):
+            later.append((i, rec))
+        else:
+            yield finish(i, rec)
+    for i, rec in later:
+        yield finish(i, rec)
 
 
 # ------------------------------------------------------------------ dask
