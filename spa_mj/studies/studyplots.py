@@ -31,15 +31,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from spa_mj.run.outputs import unit
 
 __all__ = ["key_unit", "build_study_figure", "write_study_figures"]
 
-_TMP = ".spa-mj-tmp-"  # spa_mj.infra.folders' temporary marker: a killed write is cleaned up as stale
 _DIV_COLOR, _FAIL_COLOR, _UNRES_COLOR = "tab:red", "black", "tab:orange"
 _BAD = ("diverged", "unresolved", "failed")  # the statuses drawn without a metric, in this order
 _COLORS = {"diverged": _DIV_COLOR, "unresolved": _UNRES_COLOR, "failed": _FAIL_COLOR}
@@ -460,15 +457,9 @@ def build_study_figure(rows: list[dict], design: dict, metric: str = "rms_error_
 
 
 def _save_atomic(fig, path: Path, dpi: int) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{_TMP}", suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
+    from spa_mj.infra.durable import save_figure_atomic
+
+    save_figure_atomic(fig, path, dpi=dpi)
 
 
 def write_study_figures(folder: Path, rows: list[dict], design: dict,
