@@ -5,7 +5,7 @@ for a matplotlib figure) is the one way the tool replaces a file: the bytes go t
 fsynced, renamed over the target, and the folder is fsynced, so that after a
 crash (even a power loss) a reader finds the previous version or the new
 one, complete. :func:`fsync_tree` makes a whole folder durable before the
-rename that publishes it (:class:`spa_mj.folders.atomic_folder`), and
+rename that publishes it (:class:`spa_mj.infra.folders.atomic_folder`), and
 :func:`file_record` is the size and SHA-256 recorded for every file of a
 published folder, checked again when a study resumes.
 
