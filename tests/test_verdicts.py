@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from spa_mj.studies.stats import study_stats
 
 SHORT = ["sim.t_final=0.2", "sim.t_steady=0.1", "disturbance.kind=none"]
 IDEAL = ["controller.kind=ideal", *SHORT]
+ENGAGED = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml"
 
 
 def _mujoco(*sets):
@@ -69,9 +71,7 @@ def test_every_metrics_entry_is_declared_and_the_table_is_generated():
     doc = pipeline.run(sc).metrics
     assert set(doc) <= set(outputs.names()), set(doc) - set(outputs.names())
     assert doc["status"] == "ok" and doc["numerics"]["resolved"] and doc["status_reason"] is None
-    with open("/dev/null"):  # the generated section of docs/results.md is the declarations' table
-        pass
-    from spa_mj import docgen
+    from spa_mj import docgen  # the generated section of docs/results.md is the declarations' table
 
     assert "metrics" in docgen.GENERATORS and docgen.out_of_date(docgen.default_root()) == []
 
@@ -110,8 +110,8 @@ def test_lqr_has_no_loop_gain_and_a_quiet_sentinel():
 
 
 def test_sentinel_is_the_same_on_the_native_and_python_paths():
-    docs = [pipeline.run(_mujoco("sim.t_final=0.3", "sim.t_steady=0.1", f"sim.callbacks={cb}")).metrics
-            for cb in ("native", "python")]
+    docs = [pipeline.run(load_scenario(ENGAGED, ["sim.engine=mujoco", "sim.t_final=0.3", "sim.t_steady=0.1",
+                                                 f"sim.callbacks={cb}"])).metrics for cb in ("native", "python")]
     assert docs[0]["callbacks"] == "native" and docs[1]["callbacks"] == "python"
     assert docs[0]["numerics"]["sentinel"] == docs[1]["numerics"]["sentinel"] > 0
     assert docs[0]["max_loop_gain"] == docs[1]["max_loop_gain"]
@@ -153,12 +153,13 @@ def test_refine_off_reports_a_tripped_sentinel_as_unresolved():
 
 
 def test_refinement_stops_at_the_step_limit():
-    """The next halving would pass LIMITS['mujoco_steps']: unresolved, with that reason, and no run at it."""
+    """At exactly LIMITS['mujoco_steps'] steps a run is valid, and the refinement's next halving is refused."""
     from spa_mj.scenario import LIMITS
 
     h = 1e-5
     t_final = LIMITS["mujoco_steps"] * h  # exactly at the limit: valid, but h/2 is not
-    sc = _mujoco(*IDEAL, "controller.eps=5e-6", f"sim.timestep={h}", f"sim.t_final={t_final}")
+    sc = _mujoco(*IDEAL, "controller.eps=5e-6", f"sim.timestep={h}", f"sim.t_final={t_final}", "sim.record_dt=1.0",
+                 "sim.t_steady=1.0")
     a = pipeline.validate(sc)
     from spa_mj.engines.support import unsupported
     import dataclasses
@@ -172,7 +173,7 @@ def test_refinement_stops_at_the_step_limit():
 
 def test_literal_preset_drift_is_lost_track_by_default():
     """The literal preset never engages; by t = 5 s the load has drifted past |xd|max = 1 rad."""
-    sc = load_scenario("experiments/paper/run1_literal.toml", ["sim.t_final=6", "sim.t_steady=3"])
+    sc = load_scenario(ENGAGED.with_name("run1_literal.toml"), ["sim.t_final=6", "sim.t_steady=3"])
     res = pipeline.run(sc)
     assert res.status == "lost_track" and res.exit_code == 1
     assert res.status_line.startswith("LOST TRACK at t = ") and "sim.max_tracking_error = 1 rad" in res.status_line
@@ -181,7 +182,7 @@ def test_literal_preset_drift_is_lost_track_by_default():
 @pytest.mark.slow
 def test_sampled_at_1ms_is_lost_track_on_resolved_numerics():
     """f4 K T > 2: the sampled loop is lost; the refinement confirms it is the controller, not the step."""
-    sc = load_scenario("experiments/paper/run1_engaged.toml",
+    sc = load_scenario(ENGAGED,
                        ["sim.engine=mujoco", "sim.control_mode=sampled", "sim.control_period=1e-3",
                         "sim.t_final=4", "sim.t_steady=2"])
     res = pipeline.run(sc)
@@ -251,7 +252,8 @@ def test_tune_trial_resolves_after_refinement_or_fails_unresolved(tmp_path, refi
 
     f = tmp_path / "t.toml"
     f.write_text(TUNE.format(refinements=refinements), encoding="utf-8")
-    assert cli.main(["tune", str(f), "--trials", "1", "--out", str(tmp_path / "s")]) == 0
+    rc = cli.main(["tune", str(f), "--trials", "1", "--out", str(tmp_path / "s")])
+    assert rc == (0 if state == "COMPLETE" else 1)  # 1: no trial with a finite value, no best.toml
     with open(tmp_path / "s" / "trials.csv", encoding="utf-8", newline="") as fh:
         (row,) = list(csv.DictReader(fh))
     assert row["state"] == state
@@ -277,8 +279,6 @@ def test_margin_leaves_unresolved_values_out():
 @pytest.mark.slow
 def test_sentinel_quiet_on_the_shipped_scenarios():
     """Every shipped scenario file, on MuJoCo at its defaults (first 1 s): the sentinel does not trip."""
-    import pathlib
-
     root = pathlib.Path(__file__).resolve().parents[1] / "experiments"
     files = sorted(p for p in root.rglob("*.toml")
                    if not any(k in p.read_text(encoding="utf-8") for k in ("[grid]", "[random]", "[space]")))

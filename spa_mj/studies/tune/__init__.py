@@ -110,7 +110,8 @@ def tune(path, out, trials: int, workers: int = 1, executor: str = "process", sc
                 bar.update(res["status"])
                 if not quiet:
                     params = ", ".join(f"{n}={res['params'][n]!r}" for n in names)
-                    val = f"{res['value']:.6g}" if res["status"] == "ok" else f"inf ({res['error']})"
+                    val = (f"{res['value']:.6g}" if res["status"] == "ok" else
+                           f"{'no value' if res['value'] is None else 'inf'} ({res['status']}: {res['error']})")
                     say(f"trial {res['number']:4d}: {val}   {params}"[:300])
 
             try:
