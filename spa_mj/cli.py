@@ -114,6 +114,7 @@ def _parser() -> argparse.ArgumentParser:
 MODULE_COMMANDS = {
     "margin": ("spa_mj.studies.margin_command", "find the largest value of a key for which a metric stays within a limit"),
     "tune": ("spa_mj.studies.tune", "tune a controller's parameters with Optuna under one trial budget"),
+    "check": ("spa_mj.validation.check", "run validation files (scenarios with acceptance criteria) without pytest"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit
