@@ -119,7 +119,9 @@ class ValidationFile(pytest.File):
         except ScenarioError as exc:  # one line; pytest shows it without a traceback
             raise self.CollectError(str(exc)) from None
         for unit in units(cases):
-            item = ValidationItem.from_parent(self, name=unit.name, unit=unit)
+            # the id as a string: pytest >= 9 parses "case[engine]" as a name with parameters, as it
+            # does for the ids --lf reads back from its cache
+            item = ValidationItem.from_parent(self, name=unit.name, unit=unit, nodeid=f"{self.nodeid}::{unit.name}")
             engines = [unit.engine] if unit.engine else list(unit.case.engines)
             kinds = sorted({k for e in engines for k in unit.case.kinds.get(e, ())})
             _markers(self.config, kinds)
@@ -159,4 +161,4 @@ class ValidationItem(pytest.Item):
         return super().repr_failure(excinfo, style=style)
 
     def reportinfo(self):
-        return self.path, None, f"{self.path.name}::{self.name}"
+        return self.path, None, self.name
