@@ -266,6 +266,13 @@ def test_check_exit_codes_junit_and_markdown(tmp_path, ref, capsys, monkeypatch)
     assert "## Validation: 1 passed, 1 failed" in md and "| **FAIL** |" in md and "| pass |" in md
     assert (tmp_path / "res/validate_bad/bad/analytic/metrics.json").exists()
 
+    # --case: only that case runs; an unknown one is refused before anything runs
+    assert spa_mj_main(["check", str(good), str(bad), "--case", "good", "--quiet", "--out", "only"]) == 0
+    assert "1 passed, 0 failed" in capsys.readouterr().out
+    assert [p.name for p in (tmp_path / "only").iterdir()] == ["validate_good"]
+    assert spa_mj_main(["check", str(good), "--case", "nope", "--out", "none"]) == 2
+    assert "--case nope: no such case" in capsys.readouterr().err and not (tmp_path / "none").exists()
+
     # a bad file: exit 2, one line on stderr, nothing run or written
     broken = tmp_path / "validate_broken.toml"
     broken.write_text(_case("x", 'rms_error_ss = "<= banana"'), encoding="utf-8")

@@ -3,6 +3,7 @@
 ::
 
     spa-mj check experiments/validation/validate_paper.toml --junit check.xml --markdown check.md
+    spa-mj check experiments/validation --case run1_tracks
 
 Every file is read and checked first (a directory stands for the
 ``validate_*.toml`` files under it); a bad file, option or output path is one
@@ -30,6 +31,8 @@ def add_arguments(p) -> None:
                    help="root of the results folders, one per case and engine (default: results/check)")
     p.add_argument("--junit", metavar="PATH", help="also write JUnit XML to PATH")
     p.add_argument("--markdown", metavar="PATH", help="also write a Markdown summary table to PATH")
+    p.add_argument("--case", dest="cases", action="append", default=[], metavar="NAME",
+                   help="run only the case NAME (repeatable; every file is still checked in full)")
     p.add_argument("--update-baseline", action="store_true",
                    help="write each case's baseline file from this run instead of checking it")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -90,6 +93,11 @@ def run(args) -> int:
     for p in paths:  # every file checked before anything runs
         for u in units(load_file(p)):
             plan.append((p, u))
+    if args.cases:
+        missing = [n for n in args.cases if not any(u.case.name == n for _, u in plan)]
+        if missing:
+            raise UsageError(f"--case {missing[0]}: no such case in {', '.join(map(str, paths))}")
+        plan = [(p, u) for p, u in plan if u.case.name in args.cases]
     session = Session(out, update_baseline=args.update_baseline)
     session.set_files(p for p, _ in plan)
     rows = []
