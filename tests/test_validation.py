@@ -171,6 +171,17 @@ def test_a_bad_file_is_one_collection_error(pytester):
     assert "Traceback" not in text and "spa_mj/validation" not in text
 
 
+def test_a_foreign_out_folder_is_a_usage_error(pytester):
+    _files(pytester, _case("tracks", 'rms_error_ss = "<= 1"'))
+    mine = pytester.path / "out/validate_demo/tracks/analytic"
+    mine.mkdir(parents=True)
+    (mine / "keep.txt").write_text("mine")
+    res = pytester.runpytest("--spa-mj", "--spa-mj-out", "out")
+    assert res.ret == pytest.ExitCode.USAGE_ERROR
+    assert "not an earlier spa-mj output" in res.stderr.str()
+    assert (mine / "keep.txt").read_text() == "mine" and not (mine / "metrics.json").exists()
+
+
 def test_a_sweep_case_with_statistics(pytester, ref):
     """Two points (kp = 2 and kp = 1.5): the study's max and mean are those of the two runs."""
     from spa_mj.validation.runner import run_case
@@ -191,7 +202,7 @@ def test_a_sweep_case_with_statistics(pytester, ref):
     text = res.stdout.str()
     assert f"stats.rms_error_ss.mean >= {1.01 * mean!r}: measured {mean:.6g}" in text
     assert "2 points: 2 ok" in text
-    summary = json.loads((pytester.path / "out/validate_demo/study/analytic/study/summary.json").read_text())
+    summary = json.loads((pytester.path / "out/validate_demo/study/analytic/summary.json").read_text())
     assert summary["stats"]["rms_error_ss"]["max"] == pytest.approx(hi, rel=1e-12)
 
 
@@ -272,6 +283,13 @@ def test_check_exit_codes_junit_and_markdown(tmp_path, ref, capsys, monkeypatch)
     assert [p.name for p in (tmp_path / "only").iterdir()] == ["validate_good"]
     assert spa_mj_main(["check", str(good), "--case", "nope", "--out", "none"]) == 2
     assert "--case nope: no such case" in capsys.readouterr().err and not (tmp_path / "none").exists()
+
+    # a results folder that is not an earlier output: refused before anything runs
+    (tmp_path / "mine/validate_good/good/analytic").mkdir(parents=True)
+    (tmp_path / "mine/validate_good/good/analytic/notes.txt").write_text("my notes")
+    assert spa_mj_main(["check", str(good), "--out", "mine"]) == 2
+    assert "not an earlier spa-mj output" in capsys.readouterr().err
+    assert (tmp_path / "mine/validate_good/good/analytic/notes.txt").read_text() == "my notes"
 
     # a bad file: exit 2, one line on stderr, nothing run or written
     broken = tmp_path / "validate_broken.toml"

@@ -86,8 +86,6 @@ def run(args) -> int:
     junit = _output_path(args.junit, "--junit")
     md = _output_path(args.markdown, "--markdown")
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {args.out}: is a file, not a folder")
     paths = collect_paths(args.files)
     plan = []
     for p in paths:  # every file checked before anything runs
@@ -100,6 +98,9 @@ def run(args) -> int:
         plan = [(p, u) for p, u in plan if u.case.name in args.cases]
     session = Session(out, update_baseline=args.update_baseline)
     session.set_files(p for p, _ in plan)
+    problem = session.preflight(u for _, u in plan)
+    if problem:
+        raise UsageError(f"--out {args.out}: {problem}")
     rows = []
     for i, (p, u) in enumerate(plan, 1):
         t0 = time.perf_counter()

@@ -157,6 +157,20 @@ class Session:
             self.set_files([*self._stems, key])
         return self.root / self._stems[key] / case.name / label
 
+    def preflight(self, units) -> str | None:
+        """The first results folder of ``units`` that cannot be written (one line), or None."""
+        from spa_mj.validation.runner import out_problem
+
+        if self.root.exists() and not self.root.is_dir():
+            return f"{self.root}: is not a folder"
+        for u in units:
+            labels = [u.engine] if u.engine else [f"agree-{e}" for e in u.case.engines]
+            for label in labels:
+                why = out_problem(self.folder(u.case, label), u.case.study)
+                if why:
+                    return why
+        return None
+
     def _run(self, case: Case, engine: str, label: str):
         key = (case.file.resolve(), case.name, engine)
         if key not in self.runs:

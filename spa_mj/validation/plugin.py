@@ -89,7 +89,12 @@ def pytest_collection_modifyitems(session, config, items) -> None:
     if not config.getoption("spa_mj", False):
         return
     state = config.stash[_SESSION]
-    state["files"] = sorted({str(i.path) for i in items if isinstance(i, ValidationItem)})
+    ours = [i for i in items if isinstance(i, ValidationItem)]
+    state["files"] = sorted({str(i.path) for i in ours})
+    if state["out"] is not None and ours:  # a bad --spa-mj-out is refused before any run
+        problem = _session(config).preflight(i.unit for i in ours)
+        if problem:
+            raise pytest.UsageError(f"--spa-mj-out: {problem}")
 
 
 def _session(config):

@@ -8,8 +8,8 @@ run), assembled, run with :func:`spa_mj.run.stepcheck.run` (so
 :func:`spa_mj.run.results.write_results` into an :class:`atomic_folder`
 (complete or absent). :func:`run_study` writes the sweep file the case
 asks for (the study's ``[set]`` with the case's ``set`` and engine, its
-``base`` made absolute) and runs it with :func:`spa_mj.studies.sweep.run_sweep`
-in this process.
+``base`` made absolute) to a private temporary folder and runs it with
+:func:`spa_mj.studies.sweep.run_sweep` in this process.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["RunOutcome", "StudyOutcome", "prepare", "check_scenario_runs", "scenario_from_toml", "run_case",
-           "run_study", "study_text"]
+           "run_study", "study_text", "out_problem"]
 
 
 @dataclass
@@ -151,18 +151,47 @@ def study_text(sweep: Path, overrides, engine: str) -> str:
 
 
 def run_study(sweep: Path, overrides, engine: str, out: Path) -> StudyOutcome:
-    """Run the sweep file with the case's overrides on ``engine``: ``out/sweep.toml`` (the file run)
-    and the study folder ``out/study``, points one after the other in this process."""
-    from spa_mj.infra.folders import write_text_atomic
+    """Run the sweep file with the case's overrides on ``engine`` into the study folder ``out``
+    (points one after the other in this process).
+
+    The sweep file run (:func:`study_text`) lives in a private temporary folder for the length of the
+    study; every point's folder holds its resolved ``scenario.toml``.
+    """
+    import tempfile
+
     from spa_mj.studies.sweep import run_sweep
     from spa_mj.validation.conditions import study_counts
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    derived = write_text_atomic(out / "sweep.toml", study_text(sweep, overrides, engine))
-    study = out / "study"
-    rows = run_sweep(derived, study, workers=1, executor="serial", quiet=True)
-    stats = json.loads((study / "summary.json").read_text(encoding="utf-8"))["stats"]
+    with tempfile.TemporaryDirectory(prefix="spa-mj-check-") as tmp:
+        derived = Path(tmp) / f"{sweep.stem}.toml"
+        derived.write_text(study_text(sweep, overrides, engine), encoding="utf-8")
+        rows = run_sweep(derived, out, workers=1, executor="serial", quiet=True)
+    stats = json.loads((out / "summary.json").read_text(encoding="utf-8"))["stats"]
     counts = [c for c in study_counts() if c != "points" and not c.endswith("_rate") and c in stats]
     line = f"{stats.get('points')} points: " + ", ".join(f"{stats[c]} {c}" for c in counts)
-    return StudyOutcome(stats, rows, line, study)
+    return StudyOutcome(stats, rows, line, out)
+
+
+def out_problem(folder: Path, study: bool) -> str | None:
+    """Why ``folder`` cannot take a case's results (None when it can): it must be absent, empty, or an
+    earlier spa-mj output of the same kind (a run folder, or a study folder for a sweep case)."""
+    from spa_mj.infra.folders import OutFolderError, read_manifest
+
+    folder = Path(folder)
+    if not folder.exists() and not folder.is_symlink():
+        return None
+    if folder.is_symlink() or not folder.is_dir():
+        return f"{folder}: exists and is not a folder"
+    if not any(folder.iterdir()):
+        return None
+    try:
+        man = read_manifest(folder)
+    except OutFolderError as exc:
+        return str(exc)
+    kind = "sweep" if study else "run"
+    if man is None:
+        return f"{folder}: is not empty and is not an earlier spa-mj output; refusing to replace it"
+    if man["kind"] != kind:
+        return f"{folder}: holds a spa-mj '{man['kind']}' output, not a '{kind}' one"
+    return None
