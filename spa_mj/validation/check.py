@@ -27,7 +27,7 @@ __all__ = ["add_arguments", "run", "collect_paths"]
 def add_arguments(p) -> None:
     p.add_argument("files", nargs="+", metavar="FILE",
                    help="validation files validate_*.toml, or folders holding them")
-    p.add_argument("--out", default="results/check",
+    p.add_argument("--out", default="results/check", metavar="DIR",
                    help="root of the results folders, one per case and engine (default: results/check)")
     p.add_argument("--junit", metavar="PATH", help="also write JUnit XML to PATH")
     p.add_argument("--markdown", metavar="PATH", help="also write a Markdown summary table to PATH")
