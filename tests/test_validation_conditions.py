@@ -188,6 +188,9 @@ def test_duplicate_names_and_empty_files(tmp_path):
     _write(tmp_path / "s.toml", "")
     with pytest.raises(ValidationError, match="used twice"):
         load_file(_write(tmp_path / "validate_d.toml", GOOD + GOOD))
+    twice = GOOD.replace("agree = { rms_error_ss = 1e-3 }", 'baseline = "b.json"')
+    with pytest.raises(ValidationError, match="is another case's"):
+        load_file(_write(tmp_path / "validate_b.toml", twice + twice.replace('name = "a"', 'name = "b"')))
     with pytest.raises(ValidationError, match="no \\[\\[case\\]\\] tables"):
         load_file(_write(tmp_path / "validate_e.toml", "# nothing\n"))
     with pytest.raises(ValidationError, match="unknown key 'title'"):

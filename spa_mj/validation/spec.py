@@ -138,6 +138,8 @@ def load_file(path: str | Path) -> list[Case]:
         if case.name in names:
             raise ValidationError(f"{p}: case {i + 1}: the name '{case.name}' is used twice")
         names.add(case.name)
+        if case.baseline is not None and any(o.baseline == case.baseline for o in out):
+            raise ValidationError(f"{case.where}: baseline {case.baseline} is another case's (one file per case)")
         out.append(case)
     return out
 
