@@ -34,6 +34,7 @@ def _check(*overrides):
     return a, record, extra["step_check"]
 
 
+@pytest.mark.slow
 def test_converged_analytic_run():
     """Run 1 at rtol 1e-8 against rtol 1e-10: the steady metrics agree to far below 1 %
     (the refined run changes them by the order of the tolerances)."""
@@ -48,6 +49,7 @@ def test_converged_analytic_run():
     np.testing.assert_array_equal(record.x, plain.x)
 
 
+@pytest.mark.slow
 def test_no_step_check_runs_once_and_adds_nothing():
     a = assemble(scenario(*RUN1))
     record, extra = stepcheck.run(a)
@@ -79,6 +81,7 @@ def test_unconverged_mujoco_run_is_flagged():
     assert abs(mujoco - analytic) / analytic > 0.1
 
 
+@pytest.mark.slow
 def test_converged_mujoco_run_passes():
     """Euler at h = 1e-5 s (about 2 s of stepping with native callbacks)."""
     _, _, doc = _check(*EULER, "sim.timestep=1e-5")
@@ -142,13 +145,23 @@ def test_cli_warns_in_one_line_and_writes_step_check(tmp_path, capsys):
     assert sc["converged"] is False and sc["rel_change"]["rms_error_ss"] > 0.1
 
 
+@pytest.mark.slow
 def test_cli_is_quiet_when_converged_and_without_the_check(tmp_path, capsys):
+    import math
+    import time
+
+    t0 = time.perf_counter()
     rc, err, doc = _cli(tmp_path, capsys, *RUN1, "sim.step_check=true")
+    elapsed = time.perf_counter() - t0
     assert rc == 0 and err == []
     assert doc["step_check"]["converged"] is True
     assert set(doc["step_check"]["rel_change"]) == {"rms_error_ss", "max_error_ss", "final_adaptive"}
     assert doc["peak_abs_u"] > 100 > 10 > doc["max_abs_u"]  # run 1's spike, hidden by the grid
-    assert 0 < doc["setup_time_s"] < doc["wall_time_s"]
+    # the setup, the run's loop and the refined run's loop are disjoint parts of the command:
+    # each finite and >= 0, together within its time (no ratio of timings, which load can flip)
+    times = (doc["setup_time_s"], doc["wall_time_s"], doc["step_check"]["refined_wall_time_s"])
+    assert all(math.isfinite(v) and v >= 0.0 for v in times) and doc["wall_time_s"] > 0.0
+    assert sum(times) <= elapsed
     rc, err, doc = _cli(tmp_path, capsys, *RUN1)
     assert rc == 0 and err == [] and "step_check" not in doc
 
