@@ -104,7 +104,7 @@ def test_the_metric_table_is_what_a_run_writes(tmp_path, engine):
     """Every key of a real metrics.json is in RUN_METRICS with the kind of its value, and every
     always-written metric is there (the conditional ones need MuJoCo or sim.step_check)."""
     res, doc = _run_metrics(tmp_path, engine, ("sim.step_check", True))
-    keys = set(doc) | {"status"}  # status: set by the run pipeline
+    keys = set(doc)
     assert keys <= set(RUN_METRICS), keys - set(RUN_METRICS)
     conditional = {"callbacks", "callbacks_fallback", "integrator", "timestep", "mujoco_warnings", "step_check",
                    "diverged_reason"}

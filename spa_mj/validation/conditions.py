@@ -26,6 +26,7 @@ import re
 from dataclasses import dataclass
 
 from spa_mj.infra.errors import ScenarioError
+from spa_mj.run.outputs import STATUSES  # a run's statuses (re-exported)
 
 __all__ = ["Condition", "ValidationError", "parse_condition", "RUN_METRICS", "STATUSES", "metric_kind",
            "check_run_path", "check_study_path", "study_counts", "resolve", "MISSING"]
@@ -35,24 +36,18 @@ class ValidationError(ScenarioError):
     """A bad validation file (one line naming the file, the case and the key; exit 2)."""
 
 
-STATUSES = ("ok", "lost_track", "diverged", "failed")
-"""A run's statuses, as ``status`` in ``metrics.json``."""
+def _kinds() -> dict[str, str]:
+    import dataclasses
 
-# The keys of metrics.json (spa_mj.run.metrics.compute_metrics, spa_mj.run.results.metrics_document,
-# spa_mj.run.stepcheck), by the kind of value they hold; tests/test_validation_conditions.py checks
-# this table against the metrics.json of real runs on both engines.
-_NUMBER = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "max_abs_u_cmd", "peak_abs_u", "peak_abs_u_cmd",
-           "control_energy", "saturated_fraction", "final_adaptive", "lost_track_at", "diverged_at",
-           "torque_limit", "wall_time_s", "setup_time_s", "steps", "t_final", "timestep")
-_BOOL = ("lost_track", "diverged")
-_TEXT = ("status", "engine", "controller", "diverged_reason", "integrator", "callbacks", "callbacks_fallback")
-_TABLE = ("step_check", "versions", "mujoco_warnings")
+    from spa_mj.run.outputs import Metrics
 
-RUN_METRICS: dict[str, str] = {**dict.fromkeys(_NUMBER, "number"), **dict.fromkeys(_BOOL, "bool"),
-                               **dict.fromkeys(_TEXT, "text"), **dict.fromkeys(_TABLE, "table")}
-"""Every key of a run's ``metrics.json`` -> ``"number"``, ``"bool"``, ``"text"`` or ``"table"``
-(``callbacks``, ``integrator``, ``timestep``, ``mujoco_warnings`` only on MuJoCo,
-``step_check`` only with ``sim.step_check``)."""
+    by_type = {"str": "text", "float": "number", "int": "number", "bool": "bool", "dict": "table"}
+    return {f.name: by_type[str(f.type)] for f in dataclasses.fields(Metrics)}
+
+
+RUN_METRICS: dict[str, str] = _kinds()
+"""Every entry of a run's ``metrics.json`` (declared once in :class:`spa_mj.run.outputs.Metrics`)
+-> ``"number"``, ``"bool"``, ``"text"`` or ``"table"``."""
 
 _OPS = ("<=", ">=", "==", "!=", "<", ">")
 _ORDER = {"<=": lambda a, b: a <= b, "<": lambda a, b: a < b, ">=": lambda a, b: a >= b, ">": lambda a, b: a > b}

@@ -28,8 +28,8 @@ from spa_mj.validation.spec import Case, Unit
 __all__ = ["Check", "Outcome", "Session", "BASELINE_METRICS", "BASELINE_FORMAT", "rel_difference", "fmt"]
 
 BASELINE_METRICS = ("rms_error_ss", "max_error_ss", "iae", "max_abs_u", "max_abs_u_cmd", "peak_abs_u",
-                    "peak_abs_u_cmd", "control_energy", "saturated_fraction", "final_adaptive", "lost_track_at",
-                    "diverged_at")
+                    "peak_abs_u_cmd", "control_energy", "saturated_fraction", "final_adaptive", "max_loop_gain",
+                    "lost_track_at", "diverged_at")
 """The metrics a baseline holds and checks: the results of a run, not its timings."""
 
 BASELINE_FORMAT = "spa-mj validation baseline 1"

@@ -1,12 +1,10 @@
 """Running a case: one scenario on one engine, or a sweep file, through the commands' pipeline.
 
 :func:`run_case` is the one place a validation run is started. It goes
-through the same steps as ``spa-mj simulate``: the scenario with the
-overrides is loaded and checked (engine support, the step check's refined
-run), assembled, run with :func:`spa_mj.run.stepcheck.run` (so
-``sim.step_check`` refines as it does there) and written with
-:func:`spa_mj.run.results.write_results` into an :class:`atomic_folder`
-(complete or absent). :func:`run_study` writes the sweep file the case
+through the pipeline of ``spa-mj simulate``, :func:`spa_mj.run.pipeline.run`:
+the scenario with the overrides is loaded and validated, run to a verdict
+(the step check, the statuses, MuJoCo's automatic refinement) and written
+into an atomic results folder (complete or absent). :func:`run_study` writes the sweep file the case
 asks for (the study's ``[set]`` with the case's ``set`` and engine, its
 ``base`` made absolute) to a private temporary folder and runs it with
 :func:`spa_mj.studies.sweep.run_sweep` in this process.
@@ -44,17 +42,11 @@ class StudyOutcome:
 
 
 def check_scenario_runs(sc) -> None:
-    """What ``spa-mj simulate`` checks before a run: engine support, the refined run, a trial assembly."""
-    from spa_mj.engines import check_supported
-    from spa_mj.infra.errors import ScenarioError
-    from spa_mj.run import stepcheck
-    from spa_mj.run.assemble import assemble
+    """What ``spa-mj simulate`` checks before a run (:func:`spa_mj.run.pipeline.validate`): the
+    assembly, the engine's support for it, the refined run of a requested step check."""
+    from spa_mj.run import pipeline
 
-    check_supported(sc)
-    problem = stepcheck.refinement_problem(sc.plant.model, sc.sim)
-    if problem is not None:
-        raise ScenarioError(f"{sc.source}: {problem}" if getattr(sc, "source", None) else problem)
-    assemble(sc)
+    pipeline.validate(sc)
 
 
 def prepare(scenario: Path, overrides, engine: str):
@@ -73,33 +65,13 @@ def scenario_from_toml(text: str, where: str, overrides):
     return scenario_from_dict(tomllib.loads(text), where, overrides)
 
 
-def _status(doc: dict) -> str:
-    # Until the run pipeline writes ``status`` itself: derived from the flags of metrics.json.
-    # (Remove when spa_mj.run provides the status.)
-    if doc.get("diverged"):
-        return "diverged"
-    if doc.get("lost_track"):
-        return "lost_track"
-    return "ok"
-
-
-def _status_line(doc: dict, sc) -> str | None:
-    if doc.get("diverged"):
-        at = doc.get("diverged_at")
-        return f"DIVERGED at t = {'n/a' if at is None else f'{at:.6g}'} s: {doc.get('diverged_reason')}"
-    if doc.get("lost_track"):
-        return (f"LOST TRACK at t = {doc['lost_track_at']:.6g} s: |e| > sim.max_tracking_error = "
-                f"{sc.sim.max_tracking_error:g} rad after sim.t_steady = {sc.sim.t_steady:g} s")
-    return None
-
-
 def run_case(scenario: Path, overrides, engine: str, out: Path) -> RunOutcome:
     """Run the scenario with ``overrides`` on ``engine`` into the results folder ``out``.
 
     Parameters
     ----------
     scenario : Path
-        The scenario file.
+        The scenario file (None: the built-in defaults).
     overrides : sequence of (str, object)
         As ``--set`` (dotted key, value), applied in order, then ``sim.engine``.
     engine : {"analytic", "mujoco"}
@@ -109,23 +81,19 @@ def run_case(scenario: Path, overrides, engine: str, out: Path) -> RunOutcome:
     Returns
     -------
     RunOutcome
+        ``metrics`` is the run's ``metrics.json``; the status line is the pipeline's
+        (:attr:`spa_mj.run.pipeline.Result.status_line`), with the step check's warning.
     """
-    from spa_mj.run import stepcheck
-    from spa_mj.run.assemble import assemble
-    from spa_mj.run.results import atomic_folder, write_results
+    from spa_mj.run import pipeline
+    from spa_mj.run.stepcheck import warning_line
+    from spa_mj.scenario import load_scenario
 
-    sc = prepare(scenario, overrides, engine)
-    assembly = assemble(sc)
-    with atomic_folder(out, "run") as folder:
-        record, extra = stepcheck.run(assembly)
-        doc = write_results(record, sc, folder, plots=False, extra_metrics=extra)
-    doc = dict(doc)
-    doc.setdefault("status", _status(doc))
-    line = _status_line(doc, sc)
-    warning = stepcheck.warning_line(extra)
+    sc = load_scenario(scenario, [*overrides, ("sim.engine", engine)])
+    result = pipeline.run(sc, out=Path(out), plots=False)
+    line, warning = result.status_line, warning_line(result.metrics)
     if warning is not None:
         line = warning if line is None else f"{line}; {warning}"
-    return RunOutcome(doc, doc["status"], line, Path(out))
+    return RunOutcome(result.metrics, result.status, line, Path(out))
 
 
 def study_text(sweep: Path, overrides, engine: str) -> str:
