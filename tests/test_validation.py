@@ -101,6 +101,11 @@ def test_a_broken_controller_fails_readably(pytester, ref):
     assert zero > limit
     doc = json.loads((pytester.path / "out/validate_demo/pid_zero_gains/analytic/metrics.json").read_text())
     assert doc["max_abs_u"] == 0.0  # zero gains: the motor never pushed
+    from spa_mj.run.pipeline import status_line
+
+    assert f"status: {status_line(ref['zero']) or 'ok'}" in text  # the run's own status line
+    if ref["zero"]["status"] != "ok":
+        assert f"status == 'ok' (implied): measured '{ref['zero']['status']}'" in text
     assert "Traceback" not in text
 
 
