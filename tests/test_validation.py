@@ -39,10 +39,16 @@ def _measure(tmp: Path, engine: str = "analytic", *over) -> dict:
 
 @pytest.fixture(scope="module")
 def ref(tmp_path_factory) -> dict:
-    """The reference metrics: the scenario on both engines, and with zero PID gains."""
+    """The reference metrics: the scenario on the analytic engine, and with zero PID gains."""
     tmp = tmp_path_factory.mktemp("ref")
     zero = [("controller.kp", 0.0), ("controller.ki", 0.0), ("controller.kd", 0.0)]
-    return {"analytic": _measure(tmp), "mujoco": _measure(tmp, "mujoco"), "zero": _measure(tmp, "analytic", *zero)}
+    return {"analytic": _measure(tmp), "zero": _measure(tmp, "analytic", *zero)}
+
+
+@pytest.fixture(scope="module")
+def ref_mujoco(tmp_path_factory) -> dict:
+    """The scenario's metrics on MuJoCo."""
+    return _measure(tmp_path_factory.mktemp("ref_mujoco"), "mujoco")
 
 
 def _files(pytester, cases: str, name: str = "validate_demo.toml") -> Path:
@@ -109,8 +115,9 @@ def test_a_broken_controller_fails_readably(pytester, ref):
     assert "Traceback" not in text
 
 
-def test_agreement_failure(pytester, ref):
-    a, b = ref["analytic"]["rms_error_ss"], ref["mujoco"]["rms_error_ss"]
+@pytest.mark.slow
+def test_agreement_failure(pytester, ref, ref_mujoco):
+    a, b = ref["analytic"]["rms_error_ss"], ref_mujoco["rms_error_ss"]
     d = abs(a - b) / max(abs(a), abs(b))
     assert d > 0
     extra = f"agree = {{ rms_error_ss = {d / 10!r}, max_error_ss = 1.0 }}"
@@ -126,7 +133,8 @@ def test_agreement_failure(pytester, ref):
     assert sorted(p.name for p in (pytester.path / "out/validate_demo/both").iterdir()) == ["analytic", "mujoco"]
 
 
-def test_agreement_alone_runs_both_engines(pytester, ref):
+@pytest.mark.slow
+def test_agreement_alone_runs_both_engines(pytester, ref_mujoco):
     extra = "agree = { rms_error_ss = 0.5 }"
     _files(pytester, _case("both", 'rms_error_ss = "<= 1"', engines='["analytic", "mujoco"]', extra=extra))
     res = pytester.runpytest("--spa-mj", "-q", "--spa-mj-out", "out", "-k", "agree")
@@ -134,9 +142,10 @@ def test_agreement_alone_runs_both_engines(pytester, ref):
     runs = pytester.path / "out/validate_demo/both"
     assert sorted(p.name for p in runs.iterdir()) == ["agree-analytic", "agree-mujoco"]
     got = json.loads((runs / "agree-mujoco" / "metrics.json").read_text())["rms_error_ss"]
-    assert got == ref["mujoco"]["rms_error_ss"]  # deterministic
+    assert got == ref_mujoco["rms_error_ss"]  # deterministic
 
 
+@pytest.mark.slow
 def test_baseline_update_then_regression(pytester, ref):
     extra = 'baseline = "baselines/demo.json"\nbaseline_rtol = 1e-9'
     p = _files(pytester, _case("tracks", 'rms_error_ss = "<= 1"', extra=extra))
@@ -187,6 +196,7 @@ def test_a_foreign_out_folder_is_a_usage_error(pytester):
     assert (mine / "keep.txt").read_text() == "mine" and not (mine / "metrics.json").exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_case_with_statistics(pytester, ref):
     """Two points (kp = 2 and kp = 1.5): the study's max and mean are those of the two runs."""
     from spa_mj.validation.runner import run_case
@@ -211,6 +221,7 @@ def test_a_sweep_case_with_statistics(pytester, ref):
     assert summary["stats"]["rms_error_ss"]["max"] == pytest.approx(hi, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_junitxml_markers_x_and_last_failed(pytester, ref):
     m = ref["analytic"]["rms_error_ss"]
     _files(pytester, _case("good", f'rms_error_ss = "<= {1.01 * m!r}"') +
@@ -236,6 +247,7 @@ def test_junitxml_markers_x_and_last_failed(pytester, ref):
     res.assert_outcomes(passed=1, deselected=2)
 
 
+@pytest.mark.slow
 def test_xdist_workers(pytester, ref):
     pytest.importorskip("xdist")
     m = ref["analytic"]["rms_error_ss"]

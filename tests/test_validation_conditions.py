@@ -99,7 +99,7 @@ def _run_metrics(tmp_path, engine, *over):
     return res, on_disk
 
 
-@pytest.mark.parametrize("engine", ["analytic", "mujoco"])
+@pytest.mark.parametrize("engine", ["analytic", pytest.param("mujoco", marks=pytest.mark.slow)])
 def test_the_metric_table_is_what_a_run_writes(tmp_path, engine):
     """Every key of a real metrics.json is in RUN_METRICS with the kind of its value, and every
     always-written metric is there (the conditional ones need MuJoCo or sim.step_check)."""
