@@ -10,8 +10,11 @@ import base64
 import html
 import json
 import math
+from pathlib import Path
 
-__all__ = ["GENERATOR", "BAD_STATUSES", "Cell", "cell", "esc", "num", "value", "table", "figure", "png_uri", "section", "pre", "badge",
+from spa_mj.infra.folders import _TMP as TMP_MARK
+
+__all__ = ["display_name", "GENERATOR", "BAD_STATUSES", "Cell", "cell", "esc", "num", "value", "table", "figure", "png_uri", "section", "pre", "badge",
            "page", "kv_table"]
 
 GENERATOR = "spa-mj report"
@@ -165,3 +168,11 @@ def page(title: str, subtitle: str, sections: list[tuple[str, str, str]]) -> str
             f"<title>{esc(title)}</title>\n<style>{_CSS}</style></head>\n<body>\n"
             f"<header><h1>{esc(title)}</h1><p>{esc(subtitle)}</p></header>\n<nav>{nav}</nav>\n"
             f"<main>\n{body}</main>\n<script>{_JS}</script>\n</body></html>\n")
+
+
+def display_name(folder: Path) -> str:
+    """The folder's name; for a folder being written (``.NAME.spa-mj-tmp-*``), the NAME it will have."""
+    name = folder.resolve().name
+    if name.startswith(".") and TMP_MARK in name:
+        return name[1:].split(TMP_MARK)[0] or name
+    return name
