@@ -120,6 +120,7 @@ MODULE_COMMANDS = {
     "report": ("spa_mj.report", "write one self-contained HTML page (report.html) of a results folder"),
     "docs": ("spa_mj.docgen", "write the generated docs (docs/scenario.md, ...); --check lists those out of date"),
     "render": ("spa_mj.view.render", "render a recorded run as a video of the drive (MuJoCo's offscreen renderer)"),
+    "check": ("spa_mj.validation.check", "run validation files (scenarios with acceptance criteria) without pytest"),
 }
 """Commands defined in a module of their own: ``name -> (module, help)``. The
 module provides ``add_arguments(parser)`` and ``run(args) -> int`` (the exit
