@@ -13,7 +13,10 @@ negative real axis: 2 for Euler, about 2.785 for classic RK4
 
     sentinel = max over the record of λ · h / r(integrator)
 
-and *trips* above 1. It is evaluated on the record grid from the recorded
+and *trips* above :data:`TRIP` = 1 / :data:`IN_STEP_RATIO` ≈ 0.37: the record
+grid misses the loop gain's in-step peaks, which on paper run 1 are 2.7
+times its largest grid value, so a grid sentinel above 0.37 means the
+in-step gain may leave the stability interval. It is evaluated on the record grid from the recorded
 φ̂ and hᵀh, which the native and Python callback paths record bit for bit
 alike, so it is the same number on both paths, and it costs one vectorised
 product per run. ``max_loop_gain`` (1/s) is the largest ``λ``. MuJoCo's
@@ -50,15 +53,21 @@ import numpy as np
 
 from spa_mj.run.outputs import STEADY_METRICS
 
-__all__ = ["STABILITY_INTERVAL", "TRIP", "TOLERANCE", "loop_gains", "sentinel", "classify", "agree", "rel_change"]
+__all__ = ["STABILITY_INTERVAL", "IN_STEP_RATIO", "TRIP", "TOLERANCE", "loop_gains", "sentinel", "classify", "agree", "rel_change"]
 
 #: Length of the stability interval on the negative real axis, λh, of each MuJoCo integrator for a
 #: force computed by a user callback: Euler's |1 + z| <= 1 ends at z = -2; RK4's
 #: |1 + z + z²/2 + z³/6 + z⁴/24| <= 1 ends at z = -2.785293563...
 STABILITY_INTERVAL = {"Euler": 2.0, "implicitfast": 2.0, "RK4": 2.785293563405282}
 
-#: The sentinel trips above this.
-TRIP = 1.0
+#: In-step peak of the loop gain over its largest record-grid value, measured on paper run 1 on
+#: MuJoCo (docs/equations.md §9: f4 K h reaches 0.33 on the 1 ms grid and about 0.9 inside the
+#: sub-millisecond torque spikes at h = 1e-5 s).
+IN_STEP_RATIO = 0.9 / 0.33
+
+#: The sentinel trips above this: the grid's loop gain times :data:`IN_STEP_RATIO` reaches the
+#: stability interval.
+TRIP = 1.0 / IN_STEP_RATIO
 
 #: Largest relative change of a steady metric between two agreeing steps.
 TOLERANCE = 0.01
