@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
+from spa_mj.run.pipeline import validate
 from spa_mj.run import stepcheck
 from spa_mj.run.assemble import assemble
 from spa_mj.engines import simulate, unsupported
@@ -121,8 +122,8 @@ def test_a_refined_run_beyond_the_step_limit_is_refused_before_anything_runs(tmp
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "sim.step_check" in err[0] and "MuJoCo steps" in err[0]
     assert not out.exists() and list(tmp_path.iterdir()) == []
-    with pytest.raises(ScenarioError, match="sim.step_check"):
-        stepcheck.run(assemble(sc.replace(sim=dataclasses.replace(sc.sim, step_check=True))))
+    with pytest.raises(ScenarioError, match="sim.step_check"):  # the run pipeline's gate, before any run
+        validate(sc.replace(sim=dataclasses.replace(sc.sim, step_check=True)))
 
 
 def _cli(tmp_path, capsys, *overrides):
