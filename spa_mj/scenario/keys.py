@@ -8,10 +8,12 @@ user needs no copy of the docs.
 
 from __future__ import annotations
 
+import functools
+
 from spa_mj.infra.schema import is_subsection, keys_of
 from spa_mj.scenario.write import toml_value
 
-__all__ = ["key_rows", "add_arguments", "run"]
+__all__ = ["key_rows", "key_unit", "add_arguments", "run"]
 
 
 def _fields(cls, prefix: str, note: str = ""):
@@ -55,6 +57,24 @@ def key_rows(section: str | None = None):
             seen.add(r[0])
             out.append(r)
     return out
+
+
+@functools.lru_cache(maxsize=1)
+def _units() -> dict[str, set[str]]:
+    out: dict[str, set[str]] = {}
+    for key, _default, unit, _range, _doc in key_rows():
+        out.setdefault(key, set()).add(unit)
+    return out
+
+
+def key_unit(dotted: str) -> str:
+    """The unit of a dotted scenario key ("" when dimensionless, unknown, or not the same in every kind that has it).
+
+    ``"plant.backlash"`` -> ``"rad"``, ``"nominal.k"`` -> ``"N m/rad"``,
+    ``"controller.eps"`` (a key of several kinds) -> their common unit.
+    """
+    units = _units().get(dotted, set())
+    return next(iter(units)) if len(units) == 1 else ""
 
 
 def _table(rows, header) -> str:

@@ -256,7 +256,7 @@ def run(args) -> int:
     from spa_mj.infra.progress import Progress
     from spa_mj.run.results import study_folder
     from spa_mj.run.outputs import unit
-    from spa_mj.studies.studyplots import key_unit
+    from spa_mj.scenario.keys import key_unit
 
     o = _options(args)
     executor = args.executor or ("serial" if o["workers"] == 1 else "process")

@@ -34,69 +34,13 @@ import math
 from pathlib import Path
 
 from spa_mj.run.outputs import unit
+from spa_mj.scenario.keys import key_unit
 
 __all__ = ["key_unit", "build_study_figure", "write_study_figures"]
 
 _DIV_COLOR, _FAIL_COLOR, _UNRES_COLOR = "tab:red", "black", "tab:orange"
 _BAD = ("diverged", "unresolved", "failed")  # the statuses drawn without a metric, in this order
 _COLORS = {"diverged": _DIV_COLOR, "unresolved": _UNRES_COLOR, "failed": _FAIL_COLOR}
-
-
-# ----------------------------------------------------------------- units
-
-
-def key_unit(dotted: str) -> str:
-    """The unit of a dotted scenario key, from its schema declaration ("" when unknown or none).
-
-    Parameters
-    ----------
-    dotted : str
-        ``"plant.backlash"``, ``"nominal.k"``, ``"sim.control_period"``,
-        ``"controller.eps"``, ``"controller.rbf.width"``... A controller or
-        disturbance key is looked up in every registered kind that has it;
-        its unit is returned when those kinds agree.
-
-    Returns
-    -------
-    str
-        E.g. ``"rad"``, ``"N m"``; ``""`` for a dimensionless key, a whole
-        section, or a name the schema does not know.
-    """
-    try:
-        from spa_mj.infra.schema import is_subsection, keys_of
-        from spa_mj.scenario.sections import SECTIONS, PlantConfig
-    except Exception:  # the scenario package being unavailable must not cost the figure
-        return ""
-    head, _, rest = dotted.partition(".")
-    f = SECTIONS.get(head)
-    if f is None or not rest:
-        return ""
-    meta = f.metadata
-    if "table" in meta:
-        classes = [meta["table"]]
-    elif "nominal" in meta:
-        classes = [PlantConfig]
-    else:
-        reg = meta["registry"]
-        classes = [reg.get(k).config for k in reg.kinds()]
-    units = set()
-    for cls in classes:
-        parts = rest.split(".")
-        node = cls
-        unit = None
-        for i, name in enumerate(parts):
-            fld = next((g for g in keys_of(node) if g.name == name), None)
-            if fld is None:
-                break
-            if is_subsection(fld):
-                node = fld.metadata["section"]
-                continue
-            if i == len(parts) - 1:
-                unit = fld.metadata.get("unit", "")
-            break
-        if unit is not None:
-            units.add(unit)
-    return units.pop() if len(units) == 1 else ""
 
 
 def _label(name: str, unit: str) -> str:
