@@ -16,8 +16,6 @@ import threading
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-if sys.platform.startswith("linux"):  # headless rendering (spa-mj render, model.png); read when mujoco is imported
-    os.environ.setdefault("MUJOCO_GL", "egl")
 
 __all__ = ["main"]
 
@@ -270,6 +268,34 @@ COMMANDS = {
 }
 
 
+_DRAWS = {"render": lambda a: True, "simulate": lambda a: not a.no_plots, "reproduce": lambda a: not a.no_plots,
+          "sweep": lambda a: a.plots}
+"""Commands that may draw the drive (spa-mj render, model.png), by their parsed options."""
+
+
+def _choose_gl(args) -> None:
+    """MuJoCo's GL backend, read once when mujoco is first imported (here, for the commands that run it).
+
+    A command that may draw the drive gets EGL (headless), kept in the
+    environment for the worker processes it starts; any other imports MuJoCo
+    with no GL library at all (faster to start) and leaves the environment as
+    it was. A ``MUJOCO_GL`` the user set is kept; off Linux MuJoCo's own
+    default stands.
+    """
+    if ("MUJOCO_GL" in os.environ or not sys.platform.startswith("linux") or "mujoco" in sys.modules
+            or args.command in ("keys", "docs", "report")):
+        return
+    draws = _DRAWS.get(args.command)
+    if draws is not None and draws(args):
+        os.environ["MUJOCO_GL"] = "egl"
+        return
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # noqa: F401  (it reads MUJOCO_GL now, once)
+    finally:
+        del os.environ["MUJOCO_GL"]
+
+
 def _terminate(signum, frame):
     """SIGTERM: unwind like an interrupt, so that temporary folders are removed."""
     raise SystemExit(128 + signum)
@@ -289,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         args = _parser().parse_args(argv)
+        _choose_gl(args)
         from spa_mj.studies.executors import one_blas_thread
 
         with one_blas_thread():  # the same numbers as in a sweep, on any machine (spa_mj.studies.executors)

@@ -50,7 +50,7 @@ from spa_mj.bench.core import (
     run_plan,
 )
 from spa_mj.bench.eval_figs import analytic_plan, eval_plans
-from spa_mj.bench.mujoco_figs import paper_run_plan, step_plans, threads_plans
+from spa_mj.bench.mujoco_figs import paper_run_plan, step_plans, threads_plans, verdict_plan
 from spa_mj.bench.report import document, figure_lines, footer_lines, header_lines
 
 __all__ = ["GROUPS", "REPEAT_RANGE", "Side", "Pair", "Plan", "PairResult", "Goal", "Figure", "measure_pair",
@@ -67,6 +67,7 @@ DEFAULT_REPEAT = {False: 7, True: 3}
 _FULL = {
     "step_nstep": {"Euler": 20_000, "RK4": 5_000},
     "run_t_final": 20.0,   # s: the paper's run
+    "verdict_t_final": 5.0,  # s: the verdict's overhead (shorter: each round runs it twice)
     "threads_sim_s": 0.5,  # s of simulated time per MjData (bare threads)
     "threads_run_s": 2.0,  # s: each of the 4 runs of the batch
     "eval_compiled": 400_000,
@@ -88,6 +89,7 @@ def plans(quick: bool = False, only=None) -> list[Plan]:
         out += step_plans({k: max(200, int(v * f * 2)) for k, v in _FULL["step_nstep"].items()})
     if "run" in want:
         out.append(paper_run_plan(1.0 if quick else _FULL["run_t_final"]))
+        out.append(verdict_plan(1.0 if quick else _FULL["verdict_t_final"]))
         out.append(cold_start_plan(_FULL["cold_t_final"]))
     if "threads" in want:
         nstep = int(round(_FULL["threads_sim_s"] * f / _default_timestep()))

@@ -24,12 +24,16 @@ from spa_mj.run.assemble import assemble
 from spa_mj.scenario import load_scenario
 from spa_mj.bench.core import Goal, Pair, Plan, Side
 
-__all__ = ["step_plans", "paper_run_plan", "threads_plans", "STEP_GOALS", "RUN_GOAL", "THREADS_GOAL"]
+__all__ = ["step_plans", "paper_run_plan", "verdict_plan", "threads_plans", "STEP_GOALS", "RUN_GOAL", "VERDICT_GOAL",
+           "THREADS_GOAL"]
 
 #: Native closed-loop step / bare step, per controller kind.
 STEP_GOALS = {"spa": Goal("<=", 1.3), "full_rbf": Goal("<=", 1.5)}
 #: Paper run 1 (record loop included) / bare stepping of as many steps.
 RUN_GOAL = Goal("<=", 1.5)
+#: A run through the pipeline (the run, its metrics and its verdict: status, sentinel) / the run and its
+#: metrics alone, on a run that does not trip.
+VERDICT_GOAL = Goal("<=", 1.05)
 #: Throughput of the batch runner on 2 threads / on 1 thread (a quiet machine).
 THREADS_GOAL = Goal(">=", 1.8)
 
@@ -196,6 +200,52 @@ def paper_run_plan(t_final: float) -> Plan:
     # no warm-up: a 20 s run is long, and wall_time_s leaves out the setup (JIT included)
     return Plan("paper_run1_mujoco", "run", f"paper run 1 on MuJoCo, {t_final:g} s: run / bare", build, RUN_GOAL,
                 warmup=0)
+
+
+def verdict_plan(t_final: float) -> Plan:
+    """What the verdict costs on a run that does not trip: paper run 1 (engaged preset) on MuJoCo.
+
+    A: :func:`spa_mj.run.pipeline.evaluate` (the run, its metrics, the status,
+    the sentinel; no refinement happens on this run). B: the same run and its
+    metrics (:func:`spa_mj.run.results.metrics_document`), what a run cost
+    before the verdict existed. Both time the whole call in this process
+    (the kernels compiled once, before the rounds).
+    """
+
+    def build() -> Pair:
+        from spa_mj.engines import simulate
+        from spa_mj.run.pipeline import evaluate
+        from spa_mj.run.results import metrics_document
+
+        sc = load_scenario(None, ["sim.engine=mujoco", "sim.callbacks=native", _ENGAGED,
+                                  f"sim.t_final={t_final:g}", f"sim.t_steady={t_final / 2:g}"])
+        seen: list[str] = []
+
+        def verdict() -> float:
+            t0 = time.perf_counter()
+            _rec, doc = evaluate(assemble(sc))
+            dt = time.perf_counter() - t0
+            seen.append(f"{doc['status']}, sentinel {doc['numerics']['sentinel']:.3g}, "
+                        f"{doc['numerics']['refinements']} refinements")
+            return dt
+
+        def plain() -> float:
+            t0 = time.perf_counter()
+            a = assemble(sc)
+            metrics_document(simulate(a), sc)
+            return time.perf_counter() - t0
+
+        def checks() -> list[str]:
+            notes = [f"{sc.sim.integrator}, h = {sc.sim.timestep:g} s; verdicts: " + "; ".join(sorted(set(seen)))]
+            if any("0 refinements" not in v for v in seen):
+                notes.append("a run was refined: this figure is for runs that do not trip")
+            return notes
+
+        return Pair(Side("pipeline (run + verdict)", verdict, 1, "run"), Side("run + metrics", plain, 1, "run"),
+                    [checks])
+
+    return Plan("verdict_overhead", "run", f"paper run 1 (engaged) on MuJoCo, {t_final:g} s: with verdict / without",
+                build, VERDICT_GOAL)
 
 
 def threads_plans(nstep: int, t_final: float) -> list[Plan]:
