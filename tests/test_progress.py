@@ -21,15 +21,16 @@ def test_plain_lines_when_the_stream_is_not_a_terminal():
     with Progress(4, "sweep", stream=s) as bar:
         bar.update("resumed")
         bar.update("ok")
-        bar.update("lost_track")  # counts as diverged
+        bar.update("lost_track")  # a status of its own
         bar.update("failed")
-        assert bar.counts == {"ok": 1, "diverged": 1, "failed": 1, "resumed": 1} and bar.done == 4
+        assert bar.counts == {"ok": 1, "lost_track": 1, "diverged": 0, "unresolved": 0, "failed": 1,
+                              "resumed": 1} and bar.done == 4
     lines = s.getvalue().splitlines()
     assert len(lines) == 5
-    assert lines[0].startswith("sweep: 1/4 (ok 0, diverged 0, failed 0, resumed 1), ?")  # no point run yet: no rate
-    assert lines[3].startswith("sweep: 4/4 (ok 1, diverged 1, failed 1, resumed 1), ")
+    assert lines[0].startswith("sweep: 1/4 (ok 0, lost_track 0, diverged 0, unresolved 0, failed 0, resumed 1), ?")  # no point run yet: no rate
+    assert lines[3].startswith("sweep: 4/4 (ok 1, lost_track 1, diverged 0, unresolved 0, failed 1, resumed 1), ")
     assert re.search(r", [0-9.e+]+ pt/s, ETA 0 s$", lines[3]), lines[3]
-    assert re.fullmatch(r"sweep: finished, 4/4 points \(ok 1, diverged 1, failed 1, resumed 1\) in \d+ s", lines[4])
+    assert re.fullmatch(r"sweep: finished, 4/4 points \(ok 1, lost_track 1, diverged 0, unresolved 0, failed 1, resumed 1\) in \d+ s", lines[4])
 
 
 def test_rate_and_eta_count_only_points_that_ran(monkeypatch):
@@ -43,7 +44,7 @@ def test_rate_and_eta_count_only_points_that_ran(monkeypatch):
         clock[0] += 3.0
         bar.update("ok", 2)  # 2 points in 3 s: 0.667 pt/s, 4 left: 6 s
         assert bar.rate_eta() == pytest.approx((2 / 3, 6.0))
-    assert "study: 6/10 (ok 2, diverged 0, failed 0, resumed 4), 0.667 pt/s, ETA 6 s" in s.getvalue()
+    assert "study: 6/10 (ok 2, lost_track 0, diverged 0, unresolved 0, failed 0, resumed 4), 0.667 pt/s, ETA 6 s" in s.getvalue()
 
 
 def test_a_bar_on_a_terminal_and_nothing_when_quiet():
@@ -52,7 +53,7 @@ def test_a_bar_on_a_terminal_and_nothing_when_quiet():
         bar.update("ok", 2)
         bar.write("a message")
     text = s.getvalue()
-    assert "a message" in text and "3/3" not in text and "2/3" in text and "ok 2, diverged 0, failed 0" in text
+    assert "a message" in text and "3/3" not in text and "2/3" in text and "ok 2, lost_track 0, diverged 0, unresolved 0, failed 0" in text
     assert "pt/s" in text or "pt/s" in text.replace("\r", "")
     q = _Tty()
     with Progress(3, "sweep", quiet=True, stream=q) as bar:
@@ -63,7 +64,7 @@ def test_a_bar_on_a_terminal_and_nothing_when_quiet():
 
 def test_bad_status_or_count_is_refused():
     with Progress(1, "x", stream=io.StringIO()) as bar:
-        with pytest.raises(ValueError, match="ok, diverged, failed, resumed"):
+        with pytest.raises(ValueError, match="ok, lost_track, diverged, unresolved, failed, resumed"):
             bar.update("done")
         with pytest.raises(ValueError):
             bar.update("ok", -1)
@@ -79,8 +80,8 @@ def test_sweep_progress_on_stderr_and_quiet(tmp_path, capsys):
     cap = capsys.readouterr()
     err = cap.err.splitlines()
     assert err[0] == "sweep: 2 points (2 distinct), 0 already done, 2 to run (serial executor)"
-    assert err[1].startswith("sweep: 1/2 (ok 1, diverged 0, failed 0, resumed 0), ")
-    assert err[-1].startswith("sweep: finished, 2/2 points (ok 2, diverged 0, failed 0, resumed 0) in ")
+    assert err[1].startswith("sweep: 1/2 (ok 1, lost_track 0, diverged 0, unresolved 0, failed 0, resumed 0), ")
+    assert err[-1].startswith("sweep: finished, 2/2 points (ok 2, lost_track 0, diverged 0, unresolved 0, failed 0, resumed 0) in ")
     assert "sweep:" not in cap.out and "summary" in cap.out
     assert cli.main(["sweep", str(f), "--executor", "serial", "--out", str(tmp_path / "a"), "--quiet"]) == 0
     cap = capsys.readouterr()

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from spa_mj import cli
-from spa_mj.run.metrics import compute_metrics, trapezoid
+from spa_mj.run.metrics import compute_metrics
 from spa_mj.engines.record import Record, record_grid
 from spa_mj.run.results import MANIFEST, OutFolderError, atomic_folder, read_manifest, write_results, write_text_atomic
 from spa_mj.scenario import load_scenario
@@ -70,7 +70,8 @@ def test_iae_and_energy_are_trapezoid_integrals():
     T = t[-1]
     assert m["control_energy"] == pytest.approx(T**3 / 3 + T * h**2 / 6, rel=1e-13)
     assert m["max_abs_u"] == T
-    assert trapezoid([3.0], [1.0]) == 0.0
+    one = compute_metrics(_record(t[:1], np.sin(t[:1]), u=t[:1]), t_steady=0.0)
+    assert one["iae"] == 0.0 and one["control_energy"] == 0.0  # one grid point: no interval
 
 
 def test_final_adaptive_diverged_and_degenerate_tapes():

@@ -326,10 +326,10 @@ class OtherCpu:
 
     The 1-min load average counts the bench itself (about 1 while it runs)
     and lags by a minute; this reads the machine's busy time from
-    ``/proc/stat`` (user, nice, system, irq, softirq, and steal: time a
-    hypervisor gave to other guests) and subtracts this process's own CPU
-    time (``os.times``, all its threads), over the wall time elapsed. Linux
-    only; elsewhere :meth:`read` gives NaN.
+    the system's counters (user, nice, system, irq, softirq, and steal: time a
+    hypervisor gave to other guests; ``psutil.cpu_times``) and subtracts this
+    process's own CPU time (``os.times``, all its threads), over the wall time
+    elapsed; NaN where psutil cannot tell.
     """
 
     def __init__(self):
@@ -348,13 +348,11 @@ class OtherCpu:
 
 def _busy_seconds() -> float:
     try:
-        with open("/proc/stat", encoding="utf-8") as f:
-            fields = f.readline().split()
-        if fields[0] != "cpu":
-            return math.nan
-        user, nice, system, _idle, _iowait, irq, softirq, steal = (int(v) for v in fields[1:9])
-        return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
+        import psutil
+
+        c = psutil.cpu_times()
+        return sum(getattr(c, k, 0.0) for k in ("user", "nice", "system", "irq", "softirq", "steal"))
+    except (ImportError, OSError, AttributeError):
         return math.nan
 
 

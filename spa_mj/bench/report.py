@@ -34,7 +34,7 @@ def header_lines(mode: str, repeat: int, swap: bool, machine: dict, load_before:
         f"{machine['platform']}",
         f"versions: {versions}",
         f"load (1-min average) before: {_load(load_before)} (while the bench runs it counts the bench too, about 1)",
-        "  others = CPUs busy with other processes during the figure (/proc/stat less the bench's own CPU time)",
+        "  others = CPUs busy with other processes during the figure (the system's busy CPU time, psutil, less the bench's own)",
         "",
         f"{'figure':{_W}s} {'A':>15s} {'B':>15s} {'A/B':>6s} {'range':>11s} {'goal':>7s} {'met':>4s} {'others':>6s}",
     ]

@@ -5,17 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.integrate import trapezoid
 
-__all__ = ["trapezoid", "compute_metrics"]
-
-
-def trapezoid(y, t) -> float:
-    """Trapezoid-rule integral of ``y`` over the grid ``t`` (0 for fewer than two points)."""
-    y = np.asarray(y, dtype=float)
-    t = np.asarray(t, dtype=float)
-    if t.size < 2:
-        return 0.0
-    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+__all__ = ["compute_metrics"]
 
 
 def _finite(v: float) -> float | None:
