@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["HH_OFF", "claims", "report", "fmt"]
+__all__ = ["HH_OFF", "THEOREM_RUNS", "claims", "theorem_claims", "report", "fmt"]
+
+THEOREM_RUNS = ("run1_engaged", "run2_engaged", "run1_literal", "run2_literal")
+"""The runs along which Theorem 2's bound is evaluated (docs/equations.md §6)."""
 
 HH_OFF = 1e-12
 """Below this largest hᵀh over the steady window the network is called disengaged
@@ -106,6 +109,56 @@ def claims(by: dict, engine: str, quick: bool) -> list[dict]:
                 "measured": "not measured by this command: the compiled per-evaluation cost of full_rbf against SPA "
                             "at 9, 81 and 729 centres and the closed-loop cost are `spa-mj bench --only eval,analytic`",
                 "runs": [], "command": "spa-mj bench --only eval,analytic"})
+    return out + theorem_claims(by, cmd)
+
+
+def theorem_claims(by: dict, cmd: str) -> list[dict]:
+    """Theorem 2's rows for :data:`THEOREM_RUNS`: the |s| bound, the tracking-error bound, the rate.
+
+    Each row has ``id`` (``theorem2_<run>_s``, ``_e``, ``_rate``), ``bound`` and
+    ``measured`` (numbers, or None when the run gives none), ``holds`` (bool, or
+    None when not measured), ``detail`` (the estimated μ0, d0, φ, c, C) and the
+    usual ``claim``, ``preset``, ``runs``, ``command``.
+    """
+    out = []
+    for name in THEOREM_RUNS:
+        r = by.get(name, {})
+        th = r.get("theorem")
+        preset = r.get("preset", "auto" if name.endswith("engaged") else "literal")
+        base = {"preset": preset, "runs": [name], "command": cmd}
+        specs = (("s", f"Theorem 2: |s| stays within the ultimate bound over the steady window ({name})"),
+                 ("e", f"Theorem 2: the tracking error stays within the bound |s| implies ({name})"),
+                 ("rate", f"Theorem 2: V stays within the rate-c envelope toward C/c, c = min(1/ε, η) ({name}; "
+                          "measured: the run's own rate)"))
+        if th is None:
+            why = ("not run" if name not in by else "diverged" if r.get("diverged") else "not an SPA run")
+            out += [{"id": f"theorem2_{name}_{k}", "claim": text, **base, "measured": None, "bound": None,
+                     "holds": None, "detail": f"not measured ({name} {why})"} for k, text in specs]
+            continue
+        prem = ("; premises not met: " + ", ".join(th["premises"])) if th["premises"] else ""
+        ridge = "W* = 0" if th["ridge"] is None else f"ridge {fmt(th['ridge'], '.2g')}"
+        est = (f"μ0 = {fmt(th['mu0'])} N m (max residual of the ideal-weight fit along the run, {ridge}; "
+               f"{fmt(th['mu0_ss'])} N m over the steady window), d0 = {fmt(th['d0'])} N m, φ = ‖W*‖² = "
+               f"{fmt(th['phi'])}, c = {fmt(th['c'])} 1/s, C = {fmt(th['C'])}, C/c = {fmt(th['C'] / th['c'])}, "
+               f"V(0) = {fmt(th['V0'])}{prem}")
+        out.append({"id": f"theorem2_{name}_s", "claim": specs[0][1], **base, "measured": th["s_measured"],
+                    "bound": th["s_bound"], "holds": th["s_measured"] <= th["s_bound"],
+                    "detail": f"steady max |s| = {fmt(th['s_measured'])} against the bound {fmt(th['s_bound'])} "
+                              f"(ultimate {fmt(th['s_ultimate'])}); {est}"})
+        out.append({"id": f"theorem2_{name}_e", "claim": specs[1][1], **base, "measured": th["e_measured"],
+                    "bound": th["e_bound"], "holds": th["e_measured"] <= th["e_bound"],
+                    "detail": f"steady max |e| = {fmt(th['e_measured'])} rad against {fmt(th['e_bound'])} rad "
+                              f"(|e| <= free response + |g| * bound on |s|, ∫|g| = {fmt(th['g_l1'])} s³)"})
+        obs = th["rate_observed"]
+        env = ("the rate is not exercised: V(0) is already below C/c" if th["rate_measured"] is None
+               else f"the largest rate whose envelope contains V is {fmt(th['rate_measured'])} 1/s")
+        out.append({"id": f"theorem2_{name}_rate", "claim": specs[2][1], **base, "measured": obs,
+                    "bound": th["c"], "holds": bool(th["rate_holds"]),
+                    "detail": f"V(t) <= C/c + (V(0) - C/c) e^(-c t) at every point: "
+                              f"{'yes' if th['rate_holds'] else 'no'} (largest V/envelope {fmt(th['rate_used'])}); "
+                              f"{env}; measured: the run's own rate from the peak of V "
+                              f"({fmt(th['V_peak'])} at t = {fmt(th['t_peak'])} s) to its steady level, "
+                              f"{fmt(obs)} 1/s against c = {fmt(th['c'])} 1/s"})
     return out
 
 
@@ -136,6 +189,14 @@ def _eps_scan(by: dict, row) -> dict:
     else:
         text += "; the network stays engaged at every ε of the scan"
     return row(claim, "fixed", names, text)
+
+
+def _measured(c: dict) -> str:
+    """A claim row's measured cell; a theorem row says holds / fails / not measured and why."""
+    if "id" not in c:
+        return c["measured"]
+    verdict = {True: "**holds**", False: "**fails**", None: "not measured"}[c["holds"]]
+    return f"{verdict}: {c['detail']}"
 
 
 def report(rows: list[dict], engine: str, quick: bool, sigma: list[float]) -> str:
@@ -172,6 +233,6 @@ def report(rows: list[dict], engine: str, quick: bool, sigma: list[float]) -> st
             lines += ["", f"{label}: " + "; ".join(f"{r['name']}: {r.get('status_reason')}" for r in bad) + "."]
     lines += ["", "## Claims", "", "| the paper says | preset | measured | runs | command |", "|---|---|---|---|---|"]
     for c in claims({r["name"]: r for r in rows}, engine, quick):
-        lines.append(f"| {c['claim']} | {c['preset']} | {c['measured']} | {', '.join(c['runs']) or '—'} | "
+        lines.append(f"| {c['claim']} | {c['preset']} | {_measured(c)} | {', '.join(c['runs']) or '—'} | "
                      f"`{c['command']}` |")
     return "\n".join(lines) + "\n"

@@ -10,6 +10,8 @@ values (:data:`FIXED`), with a scan of ε that finds where the network
 disengages. Writes one results folder per run, the comparison figures,
 ``summary.json`` (the runs, the claims, the fixed σ) and ``report.md``
 (:mod:`spa_mj.paper.report`: every claim with its preset, runs and command).
+The paper's four runs also carry Theorem 2's bound evaluated along them
+(:mod:`spa_mj.paper.theorem`, the "theorem2" claim rows).
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from spa_mj.run.assemble import assemble
 from spa_mj.infra.progress import Progress
 from spa_mj.run.pipeline import run_into, validate
 from spa_mj.run.results import atomic_folder
-from spa_mj.paper.report import HH_OFF, claims, command, fmt, report
+from spa_mj.paper.report import HH_OFF, THEOREM_RUNS, claims, command, fmt, report
+from spa_mj.paper.theorem import check as theorem_check
 from spa_mj.scenario import load_scenario
 from spa_mj.report import write_report
 
@@ -211,6 +214,8 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
             rec, doc = result.record, result.metrics
             row = dict(name=run.name, role=run.role, eps=run.eps, gamma=run.gamma, eta=run.eta,
                        preset=run.preset, **_network(rec, sc.sim.t_steady), **doc)
+            if run.name in THEOREM_RUNS:
+                row["theorem"] = _theorem(rec, sc, assembly)
             rows.append(row)
             records[run.name] = rec
             bar.update(result.status)
@@ -227,6 +232,20 @@ def reproduce(out: str | Path, engine: str = "analytic", quick: bool = False, pl
         (tmp / "report.md").write_text(report(rows, engine, quick, sigma), encoding="utf-8")
         write_report(tmp, kind="reproduce", best_effort=True)  # report.html (listed in the manifest on commit)
     return rows
+
+
+def _theorem(rec, sc, assembly) -> dict | None:
+    """Theorem 2's bound along the run (:func:`spa_mj.paper.theorem.check`) as a JSON-clean dict
+    (None for a run it cannot assess; a non-finite number becomes None)."""
+    th = theorem_check(rec, sc, assembly)
+    if th is None:
+        return None
+    out = {}
+    for k, v in vars(th).items():
+        if isinstance(v, float) and not np.isfinite(v):
+            v = None
+        out[k] = v
+    return out
 
 
 def _network(rec, t_steady: float) -> dict:
