@@ -156,9 +156,12 @@ def theorem_claims(by: dict, cmd: str) -> list[dict]:
                     "bound": th["c"], "holds": bool(th["rate_holds"]),
                     "detail": f"V(t) <= C/c + (V(0) - C/c) e^(-c t) at every point: "
                               f"{'yes' if th['rate_holds'] else 'no'} (largest V/envelope {fmt(th['rate_used'])}); "
-                              f"{env}; measured: the run's own rate from the peak of V "
-                              f"({fmt(th['V_peak'])} at t = {fmt(th['t_peak'])} s) to its steady level, "
-                              f"{fmt(obs)} 1/s against c = {fmt(th['c'])} 1/s"})
+                              f"{env}; measured: " + (
+                                  f"the run's own rate from the peak of V ({fmt(th['V_peak'])} at "
+                                  f"t = {fmt(th['t_peak'])} s) to its steady level, {fmt(obs)} 1/s against "
+                                  f"c = {fmt(th['c'])} 1/s" if obs is not None else
+                                  "none: V does not decay to a steady level (its steady-window maximum "
+                                  f"exceeds its largest value before, {fmt(th['V_peak'])})")})
     return out
 
 
