@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -152,4 +153,7 @@ def test_reproduce_summary_carries_the_theorem_rows(tmp_path):
         else:
             assert r["bound"] == th["c"] and r["holds"] == th["rate_holds"]
     report = (out / "report.md").read_text(encoding="utf-8")
-    assert report.count("Theorem 2:") == len(rows)
+    lines = [ln for ln in report.splitlines() if "Theorem 2:" in ln]
+    assert len(lines) == len(rows)
+    # |s| and |e| are escaped: every row keeps its five cells
+    assert all(len(re.findall(r"(?<!\\)\|", ln)) == 6 for ln in lines)

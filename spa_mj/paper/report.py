@@ -194,6 +194,11 @@ def _eps_scan(by: dict, row) -> dict:
     return row(claim, "fixed", names, text)
 
 
+def _md(text: str) -> str:
+    """A table cell's text with its pipes escaped (``|s|`` must not split the cell)."""
+    return text.replace("|", "\\|")
+
+
 def _measured(c: dict) -> str:
     """A claim row's measured cell; a theorem row says holds / fails / not measured and why."""
     if "id" not in c:
@@ -236,6 +241,6 @@ def report(rows: list[dict], engine: str, quick: bool, sigma: list[float]) -> st
             lines += ["", f"{label}: " + "; ".join(f"{r['name']}: {r.get('status_reason')}" for r in bad) + "."]
     lines += ["", "## Claims", "", "| the paper says | preset | measured | runs | command |", "|---|---|---|---|---|"]
     for c in claims({r["name"]: r for r in rows}, engine, quick):
-        lines.append(f"| {c['claim']} | {c['preset']} | {_measured(c)} | {', '.join(c['runs']) or '—'} | "
+        lines.append(f"| {_md(c['claim'])} | {c['preset']} | {_md(_measured(c))} | {', '.join(c['runs']) or '—'} | "
                      f"`{c['command']}` |")
     return "\n".join(lines) + "\n"
