@@ -29,7 +29,10 @@ def reproduce_sections(folder: Path, page_dir: Path) -> list[tuple[str, str, str
             continue
         links = ", ".join(f'<a href="#{anchor[n]}">{esc(n)}</a>' if n in anchor else esc(n)
                           for n in c.get("runs", []))
-        rows.append([c.get("claim", ""), c.get("preset", ""), c.get("measured", ""), cell(None, raw=links),
+        measured = c.get("measured", "")
+        if "id" in c:  # a theorem row: numbers in bound/measured, the text in detail
+            measured = {True: "holds", False: "fails"}.get(c.get("holds"), "not measured") + f": {c.get('detail', '')}"
+        rows.append([c.get("claim", ""), c.get("preset", ""), measured, cell(None, raw=links),
                      cell(None, raw=f"<code>{esc(c.get('command', ''))}</code>")])
     claims = table(("claim", "preset", "measured", "runs", "command"), rows, table_id="claims-table")
     facts = kv_table([(k, value(doc[k])) for k in ("command", "engine", "quick", "fixed_input_scale", "hh_off")
