@@ -96,6 +96,13 @@ def test_bound_holds_without_disturbance():
     sc = a.scenario
     th = T.check(rec, sc, a)
     assert th.premises == [] and th.d0 == 0.0 and th.mu0 > 0.0
+    # ū is the desired control: s' = -s/ε + f4 (u - ū) along the run (d = 0; central
+    # differences on the 1 ms grid, past the first fast transient)
+    ctrl = a.controller
+    rhs = -rec.s / ctrl.eps + ctrl.surface.f4 * (rec.u - T.desired_control(ctrl, rec.t, rec.x))
+    late = rec.t > 0.5
+    err = np.abs(np.gradient(rec.s, rec.t) - rhs)[late][:-1]
+    assert err.max() <= 1e-3 * np.abs(rhs[late]).max()
     assert th.c == min(1.0 / sc.controller.eps, sc.controller.eta)
     assert th.s_measured <= th.s_bound and th.e_measured <= th.e_bound and th.rate_holds
     f4 = a.controller.surface.f4
