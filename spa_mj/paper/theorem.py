@@ -79,7 +79,7 @@ class Check:
         ``V(0) = s(0)²/(2 f4) + (φ - φ̂(0))²/(2γ)``.
     s_bound, s_measured : float
         Bound on ``|s|`` over the steady window (the envelope's largest value
-        there) and the measured ``max |s|`` there, 1/s³ units of ``s``.
+        there) and the measured ``max |s|`` there, rad/s³ (the units of ``s``).
     s_ultimate : float
         ``sqrt(2 f4 C/c)``, the bound as t → ∞.
     e_bound, e_measured : float
