@@ -8,6 +8,7 @@ the case's own expectation. Runs are short (at most 1 s of simulated time).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -157,8 +158,10 @@ def _overflow_assembly(case, engine):
     if case == "reference 1e100":
         return assemble(sc_of("reference.amplitude=1e100", "controller.rbf.input_scale=auto", *t, engine=engine))
     a = assemble(sc_of(*t, engine=engine))
-    if case == "atol 1e-200":
-        return with_sim(a, atol=1e-200)
+    if case == "atol 1e-200":  # refused by the scenario's range since; built past it, as a solver setting
+        sim = copy.copy(a.sim)
+        object.__setattr__(sim, "atol", 1e-200)
+        return dataclasses.replace(a, sim=sim)
     if case == "Jd 1e-308":  # the simulated plant only; the controller keeps its nominal model
         return dataclasses.replace(a, plant=Plant(dataclasses.replace(a.plant.params, Jd=1e-308)))
     raise AssertionError(case)

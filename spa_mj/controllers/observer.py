@@ -427,6 +427,6 @@ def make_observed(sc, inner: Controller) -> Observed:
     d = design(sc.nominal, cfg)
     sampled = _sampled_design(sc, d)
     x0 = np.asarray(sc.sim.x0, dtype=float)
-    limit = float(getattr(sc.plant, "torque_limit", 0.0) or 0.0)
+    limit = float(sc.plant.torque_limit)
     return Observed(inner, d.L, d.A, d.B, (x0[0], 0.0, x0[2], 0.0), torque_limit=limit if limit > 0.0 else None,
                     discrete=sampled)

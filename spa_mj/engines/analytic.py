@@ -108,7 +108,7 @@ class _Rhs:
         self.backlash = assembly.plant.backlash
         self.evaluate = assembly.controller.evaluate
         self.saturate = assembly.plant.saturate
-        sensor = getattr(assembly, "sensor", None)
+        sensor = assembly.sensor
         self.measure = None if sensor is None or sensor.ideal else sensor.measure
         self.noise_row = None  # the sensor's noise row of the segment being integrated
         self.split = assembly.disturbance.split
@@ -334,7 +334,7 @@ def simulate(assembly) -> Record:
     run = _Run(assembly, tape)
     y = np.concatenate([np.asarray(assembly.x0, dtype=float), np.asarray(ctrl.initial_state(), dtype=float)])
     breaks = list(assembly.disturbance.breakpoints)
-    sensor = getattr(assembly, "sensor", None)
+    sensor = assembly.sensor
     noisy = sensor is not None and sensor.noisy
     if noisy:  # the held measurement noise jumps at every noise interval: integrate one interval at a time
         P = sensor.period

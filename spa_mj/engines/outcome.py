@@ -281,7 +281,7 @@ def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | 
     """
     n = tape.n
     t, X, Z = tape.t[:n], tape.X[:n], tape.Z[:n]
-    sensor = getattr(assembly, "sensor", None)
+    sensor = assembly.sensor
     XM = tape.XM[:n] if tape.XM is not None else _measured(sensor, t, X)
     stopped_at, reason = tape.stopped_at, tape.reason
     if tape.U is None:
@@ -295,7 +295,7 @@ def finish(assembly, engine: str, tape: Tape, wall_time_s: float, extra: dict | 
         U = tape.U[:n]
     diverged = stopped_at is not None
     plant = assembly.plant
-    limit = float(getattr(plant, "torque_limit", 0.0))
+    limit = float(plant.torque_limit)
     applied = np.clip(U, -limit, limit) if limit > 0.0 else U
     peak_cmd = None
     if peak_abs_u is not None:

@@ -74,7 +74,7 @@ def compute_metrics(record, t_steady: float) -> dict:
     if not record.diverged and uc.size:
         with np.errstate(over="ignore", invalid="ignore"):
             out["max_abs_u_cmd"] = _finite(np.max(np.abs(uc)))
-    limit = float(getattr(record, "torque_limit", 0.0))
+    limit = float(record.torque_limit)
     if uc.size == 0:
         out["saturated_fraction"] = None
     elif limit > 0.0:

@@ -57,7 +57,7 @@ def _plot_run(record, out: Path, title: str | None) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 3.2))
-    limit = float(getattr(record, "torque_limit", 0.0))
+    limit = float(record.torque_limit)
     if limit > 0.0:  # the commanded torque beside the applied one; the axis shows the limit's neighbourhood
         ax.plot(t, record.commanded, "-", color="0.6", lw=0.8, label="commanded $u$")
         ax.plot(t, record.u, "r-", lw=1.0, label="applied (clipped)")

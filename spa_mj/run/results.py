@@ -64,7 +64,7 @@ def metrics_document(record, scenario, extra_metrics: dict | None = None) -> dic
     doc.update(
         peak_abs_u=None if peak is None or not math.isfinite(peak) else float(peak),
         peak_abs_u_cmd=None if peak_cmd is None or not math.isfinite(peak_cmd) else float(peak_cmd),
-        torque_limit=float(getattr(record, "torque_limit", 0.0)) or None,
+        torque_limit=float(record.torque_limit) or None,
         engine=record.engine,
         controller=record.controller,
         wall_time_s=float(record.wall_time_s),

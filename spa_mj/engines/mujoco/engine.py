@@ -193,7 +193,7 @@ def start_point(point: Point, cancel=None):
     sim = assembly.sim
     ctrl = assembly.controller
     n_z = int(ctrl.n_z)
-    sensor = getattr(assembly, "sensor", None)
+    sensor = assembly.sensor
     tape = Tape(record_grid(sim.t_final, sim.record_dt), n_z, sim.divergence_bound, with_u=sampled,
                 with_measured=sampled and sensor is not None and not sensor.ideal)
     z0 = np.asarray(ctrl.initial_state(), dtype=float).reshape(n_z)

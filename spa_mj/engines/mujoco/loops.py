@@ -209,7 +209,7 @@ def sampled_plan(run: RunState, z0, n_ctrl: int):
     h = run.h
     T = n_ctrl * h
     evaluate = getattr(cbs, "evaluate", None) or run.assembly.controller.evaluate
-    sensor = getattr(run.assembly, "sensor", None)
+    sensor = run.assembly.sensor
     reader = None if sensor is None or sensor.ideal else sensor.reader(T, run.assembly.x0)
     isfinite = math.isfinite
     z = np.array(z0, dtype=float)

@@ -159,7 +159,7 @@ def build_spec(plant, sim, n_act: int = 0, disturbance_on: str = "drive") -> muj
     else:
         motor.dyntype = mujoco.mjtDyn.mjDYN_NONE
         motor.actdim = 0
-    limit = float(getattr(plant, "torque_limit", 0.0))
+    limit = float(plant.torque_limit)
     if limit > 0.0:  # MuJoCo clips the actuator force (the bias callback's commanded torque) to this range
         motor.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         motor.forcerange = [-limit, limit]

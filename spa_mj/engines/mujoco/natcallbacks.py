@@ -68,7 +68,7 @@ class NativeCallbacks:
 
     def __init__(self, m, d, assembly, sampled: bool):
         native = native_module()
-        sensor = getattr(assembly, "sensor", None)
+        sensor = assembly.sensor
         self.run = native.install(m, d, assembly.controller, assembly.disturbance, sampled=bool(sampled),
                                   sensor=None if sensor is None or sensor.ideal else sensor)
         self.setup_time_s = self.run.setup_time_s
@@ -148,7 +148,7 @@ def sensor_why_not(assembly) -> str | None:
     the engine's loop measures at the sample instants, so every sensor runs
     on the native callbacks.
     """
-    sensor = getattr(assembly, "sensor", None)
+    sensor = assembly.sensor
     if sensor is None or sensor.ideal or assembly.sim.control_mode == "sampled":
         return None
     if sensor.noisy:

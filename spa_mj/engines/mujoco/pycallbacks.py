@@ -79,7 +79,7 @@ class PythonCallbacks:
     def __init__(self, m, d, assembly, sampled: bool):
         ctrl = assembly.controller
         self.evaluate = ctrl.evaluate
-        sensor = getattr(assembly, "sensor", None)
+        sensor = assembly.sensor
         # continuous mode: the controller sees sensor.measure(t, x); sampled mode measures in the loop
         self.measure = None if (sampled or sensor is None or sensor.ideal) else sensor.measure
         self.dist_value = assembly.disturbance.value
