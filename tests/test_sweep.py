@@ -233,7 +233,8 @@ def test_whole_section_values_give_each_controller_its_own_keys(tmp_path):
         assert (cfg.eps, cfg.gamma, cfg.eta, cfg.rbf.input_scale) == (0.1, 10.0, 10.0, "auto")
     assert pts[4][1].controller.eps == 0.1 and not hasattr(pts[4][1].controller, "gamma")
     assert not hasattr(pts[6][1].controller, "eps")
-    f = _write(tmp_path, SHORT + '[grid]\n"controller" = [{kind = "lqr", lqr_r = 2.0}, {kind = "pid", kp = 40.0}]\n')
+    f = _write(tmp_path, SHORT.replace("[set]\n", '[set]\n"sim.max_tracking_error" = 0\n')
+               + '[grid]\n"controller" = [{kind = "lqr", lqr_r = 2.0}, {kind = "pid", kp = 40.0}]\n')
     rows = run_sweep(f, tmp_path / "out", executor="serial", **QUIET)
     assert [r["status"] for r in rows] == ["ok", "ok"] and rows[0]["iae"] != rows[1]["iae"]
     assert rows[0]["controller"] == {"kind": "lqr", "lqr_r": 2.0}
@@ -348,7 +349,7 @@ def test_summary_holds_points_and_their_statistics(tmp_path):
     f = _write(tmp_path, TINY + '[grid]\n"plant.k" = [7.0, 8.0, 9.0]\n"disturbance.kind" = ["none", "sine"]\n')
     rows = run_sweep(f, tmp_path / "out", executor="serial", **QUIET)
     doc = _json(tmp_path / "out" / "summary.json")
-    assert set(doc) == {"points", "stats"} and doc["points"] == rows
+    assert set(doc) == {"points", "stats", "design"} and doc["points"] == rows
     st = doc["stats"]
     rms = np.array([r["rms_error_ss"] for r in rows])
     assert (st["points"], st["ok"], st["failure_rate"], st["divergence_rate"]) == (6, 6, 0.0, 0.0)

@@ -126,7 +126,7 @@ def test_failed_trial_scores_inf(tmp_path, capsys):
     hot = [r for r in rows if float(r["controller.kp"]) == 1e6]
     cold = [r for r in rows if float(r["controller.kp"]) == 5.0]
     assert hot and cold
-    assert all(r["value"] == "inf" and r["status"] == "diverged" and "diverged at t =" in r["error"] for r in hot)
+    assert all(r["value"] == "inf" and r["status"] == "diverged" and ": at t = " in r["error"] for r in hot)
     assert all(math.isfinite(float(r["value"])) for r in cold)
     assert "controller.kp = 5.0" in (out / "best.toml").read_text(encoding="utf-8")
 
