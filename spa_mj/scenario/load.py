@@ -105,7 +105,8 @@ def _apply(flat: _Flat, overrides: Iterable[Override] | None) -> None:
         origin = f"--set {key}"
         sec = key.split(".")[0]
         if sec not in SECTIONS:
-            raise ScenarioError(f"{origin}: unknown key '{key}' (sections: {', '.join(SECTIONS)})")
+            raise ScenarioError(f"{origin}: unknown key '{key}' (sections: {', '.join(SECTIONS)}; spa-mj keys lists "
+                                "every key)")
         for k in [k for k in flat if k == key or k.startswith(key + ".")]:
             del flat[k]
         if isinstance(value, dict) and value:
@@ -183,13 +184,14 @@ def _build(cls, items: _Flat, prefix: str, where: str, kind: str | None = None, 
 def _unknown(origin, dotted, prefix, fields, kind, registry, kind_origin="") -> str:
     allowed = ", ".join(n for n in fields if not (kind is not None and n == "kind"))
     if kind is None:
-        return f"{origin}: unknown key '{dotted}' (allowed in [{prefix}]: {allowed})"
+        return f"{origin}: unknown key '{dotted}' (allowed in [{prefix}]: {allowed}; see spa-mj keys {prefix})"
     name = dotted[len(prefix) + 1:].split(".")[0]
     owners = [k for k in registry.kinds() if name in {f.name for f in keys_of(registry.get(k).config)}]
     hint = f"; '{name}' belongs to kind {', '.join(repr(k) for k in owners)}" if owners else ""
     if kind_origin.startswith("--set") and kind_origin != origin:
         hint += f"; --set '{prefix}={{kind = \"{kind}\", ...}}' replaces the whole section"
-    return f"{origin}: unknown key '{dotted}' for {prefix}.kind = '{kind}' (allowed: kind, {allowed}{hint})"
+    return (f"{origin}: unknown key '{dotted}' for {prefix}.kind = '{kind}' (allowed: kind, {allowed}{hint}; "
+            f"see spa-mj keys {prefix})")
 
 
 def _section(name: str, items: _Flat, where: str, plant=None):
