@@ -44,8 +44,14 @@ def status_html(m: dict) -> str:
     if isinstance(numerics, dict):
         pairs = [(k, value(numerics[k]) + (" s" if k == "timestep_used" and numerics[k] is not None else ""))
                  for k in NUMERICS if k in numerics]
-        pairs += [(k, value(v)) for k, v in numerics.items() if k not in NUMERICS]
+        pairs += [(k, value(v)) for k, v in numerics.items() if k not in NUMERICS and k != "attempts"]
         line += "<h3>numerics</h3>\n" + kv_table(pairs)
+        attempts = numerics.get("attempts")
+        if isinstance(attempts, list) and attempts and all(isinstance(a, dict) for a in attempts):
+            cols = ("timestep", "status", "sentinel", "rms_error_ss", "wall_time_s", "setup_time_s", "steps")
+            line += ("<h3>attempts (the reported run last)</h3>\n"
+                     + table(("timestep (s)", "status", "sentinel", "rms_error_ss (rad)", "wall (s)", "setup (s)",
+                              "steps"), [[a.get(c) for c in cols] for a in attempts]))
     else:
         line += '<p class="muted">numerics: n/a (this metrics.json has no numerics block)</p>\n'
     facts = [("diverged", m.get("diverged")), ("diverged_reason", m.get("diverged_reason")),
