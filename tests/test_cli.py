@@ -41,7 +41,7 @@ BAD = [
     ('[sim]\nengine = "bullet"\n', "sim.engine", "one of"),
     ("[sim]\nt_final = 5\nt_steady = 6\n", "sim.t_steady", "< sim.t_final"),
     ("[sim]\nrecord_dt = 0.0007\n", "sim.record_dt", "whole"),
-    ("[plant]\ndrive_friction = 0.1\n", "plant.drive_friction", "mujoco"),
+    ('[sim]\ncontrol_mode = "sampled"\ncontrol_period = 1e-3\n', "sim.control_mode", "mujoco"),
     ("[controller]\nc = 27\n", "controller.c", "list"),
     ('[disturbance]\nkind = "noise"\nseed = 1.5\n', "disturbance.seed", "integer"),
     ('[disturbance]\nkind = "noise"\nseed = -1\n', "disturbance.seed", "0"),

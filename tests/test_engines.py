@@ -40,11 +40,9 @@ def with_sim(a, **changes):
 
 def _unsupported_cases():
     base = load_scenario(None, ["sim.t_final=1", "sim.t_steady=0.5"])
-    sim, plant = base.sim, base.plant
+    sim = base.sim
     R = dataclasses.replace
     return [
-        ("analytic friction", base.replace(plant=R(plant, drive_friction=0.1)), "plant.drive_friction"),
-        ("analytic load friction", base.replace(plant=R(plant, load_friction=0.1)), "plant.drive_friction/load_friction"),
         ("analytic sampled", base.replace(sim=R(sim, control_mode="sampled")), "sim.control_mode"),
         ("mujoco record_dt", base.replace(sim=R(sim, engine="mujoco", timestep=3e-5)), "sim.record_dt"),
         ("mujoco control_period", base.replace(sim=R(sim, engine="mujoco", control_mode="sampled",
@@ -70,6 +68,8 @@ def test_validate_accepts_what_the_engines_run():
     R = dataclasses.replace
     validate(base)
     validate(base.replace(plant=R(base.plant, drive_friction=0.1), sim=R(base.sim, engine="mujoco")))
+    # Coulomb friction runs on both engines (the analytic one with stick-slip events)
+    validate(base.replace(plant=R(base.plant, drive_friction=0.1, load_friction=0.05)))
     validate(base.replace(sim=R(base.sim, engine="mujoco", control_mode="sampled",
                                                control_period=2e-3)))
     # the limit is inclusive and the scenario's own: exactly LIMITS["mujoco_steps"] steps pass

@@ -180,8 +180,8 @@ BAD = [
     ('objective = "iae"\n[variants]\nn = 2\n"plant.k" = [1.0, 5.0]\n[space]\n"plant.k" = {low = 1.0, high = 10.0}\n',
      "set the same key"),
     ('objective = "iae"\n[space]\n"controller.c[3]" = {low = 1.0, high = 10.0}\n', "no element 3"),
-    ('objective = "iae"\n[set]\n"plant.drive_friction" = 0.01\n[space]\n"controller.gamma" = {low = 1.0, high = 2.0}\n',
-     "friction"),
+    ('objective = "iae"\n[set]\n"sim.control_mode" = "sampled"\n[space]\n"controller.gamma" = {low = 1.0, high = 2.0}\n',
+     "sim.control_mode"),
 ]
 
 

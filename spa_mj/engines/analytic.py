@@ -16,9 +16,13 @@ spike that the 1 ms grid misses) and at the grid points; Newton iterates and
 rejected trial points never enter. ``wall_time_s`` is the integration loop,
 ``setup_time_s`` the work from the assembly to the loop.
 
-Coulomb friction is not modelled here (it is the MuJoCo engine's, through its
-constraint solver; :func:`spa_mj.engines.support.unsupported` refuses it);
-backlash is, as the exact dead zone of docs/equations.md §1.
+Backlash is the exact dead zone of docs/equations.md §1. Coulomb friction
+with stick-slip (:mod:`spa_mj.engines.friction`) holds each shaft's friction
+mode (slipping either way, or stuck) fixed over a solver run; after every
+accepted step the dense output is searched for a mode change (a velocity
+reaching 0, a stuck shaft's net torque passing its friction level), and the
+solver is restarted from there with the new modes. Without friction none of
+this runs and the engine is unchanged.
 
 Outcome (:mod:`spa_mj.engines.outcome`): every grid point from ``t = 0`` is
 checked; a non-finite or overflowing right-hand side (the whole solver runs
@@ -39,6 +43,7 @@ import scipy.integrate
 
 from spa_mj.model import plant as _plant
 from spa_mj.engines.record import Record, record_grid
+from spa_mj.engines.friction import StickSlip
 from spa_mj.engines.support import require_supported
 from spa_mj.engines.outcome import FP_ERRORS, FP_RAISE, Tape, exception_problem, finish, state_problem
 
@@ -113,6 +118,7 @@ class _Rhs:
         self.noise_row = None  # the sensor's noise row of the segment being integrated
         self.split = assembly.disturbance.split
         self.bound = float(assembly.sim.divergence_bound)
+        self.friction = StickSlip(assembly.plant) if assembly.plant.has_friction else None
         self.out = np.empty(4 + assembly.controller.n_z)
         self.t = 0.0
         self.y = np.full(4 + assembly.controller.n_z, np.nan)
@@ -130,6 +136,8 @@ class _Rhs:
             self.u = u
             d_drive, d_load = self.split(t)
             out[:4] = _plant.dynamics(self.params, x, self.saturate(u), d_drive, d_load, self.backlash)
+            if self.friction is not None:
+                self.friction.apply(out)
             out[4:] = zdot
         except Exception as exc:
             why = exception_problem(exc, y[:4], y[4:], self.bound)
@@ -205,6 +213,9 @@ class _Run:
             The rhs, the solver's own numerics or the solver failed.
         """
         solver = None
+        fr = self.rhs.friction
+        forced = None
+        closed = 0  # evaluations of the solvers a friction event closed
         i = 0
         last = None
         try:
@@ -212,8 +223,13 @@ class _Run:
                 t_acc, y_acc = (ta, y) if solver is None else (solver.t, solver.y)
                 try:
                     if solver is None:  # the constructor evaluates the rhs too
+                        if fr is not None:  # the friction modes at (ta, y)
+                            y = y_acc = fr.start(self.rhs, ta, y, forced)
                         solver = self.method(self.rhs, ta, y, tb, rtol=self.rtol, atol=self.atol)
                     message = solver.step()
+                    event = None
+                    if fr is not None and solver.status != "failed":
+                        event = fr.check(self.rhs, solver.t_old, solver.t, solver.y, solver.dense_output())
                 except _Stop as exc:
                     raise _Failure(exc.t, exc.reason, t_acc, y_acc) from exc
                 except FP_ERRORS as exc:
@@ -225,12 +241,25 @@ class _Run:
                     raise _Failure(self.rhs.t, f"solver failed: {exc}", t_acc, y_acc) from exc
                 if solver.status == "failed":
                     raise _Failure(solver.t, f"solver failed: {message}", solver.t, solver.y)
-                if self.tape.steps + solver.nfev > self.bound:
-                    raise _WorkBound(solver.t, self.tape.steps + solver.nfev, self.bound)
+                spent = self.tape.steps + closed + solver.nfev + (0 if fr is None else fr.evaluations)
+                if spent > self.bound:
+                    raise _WorkBound(solver.t, spent, self.bound)
+                if event is not None:
+                    ta, stopped, forced = event
+                    y, last, i = self._cut(solver, ta, fr, stopped, t_eval, i, keep)
+                    if y is None:
+                        return None
+                    closed += int(solver.nfev)
+                    solver = None
+                    if i == t_eval.size:
+                        return last
+                    continue
                 self.peak_at(solver.t, solver.y)
                 j = int(np.searchsorted(t_eval, solver.t, side="right"))
                 if j > i:
                     cols = solver.dense_output()(t_eval[i:j])
+                    if fr is not None:
+                        cols = fr.hold(cols)
                     for k in range(i, j):
                         if not keep(k, cols[:, k - i]):
                             return None
@@ -239,8 +268,31 @@ class _Run:
                 if solver.status == "finished":
                     return last
         finally:
-            if solver is not None:
-                self.tape.steps += int(solver.nfev)
+            self.tape.steps += closed + (0 if solver is None else int(solver.nfev))
+
+    def _cut(self, solver, t_e: float, fr, stopped, t_eval, i: int, keep):
+        """End ``solver``'s step at the friction event ``t_e``: keep the grid points up to it.
+
+        Returns ``(y(t_e), last kept column, next grid index)``, or
+        ``(None, None, i)`` when the tape stopped the run. ``stopped`` is the
+        velocity index of the slipping shaft whose velocity reached 0 (it
+        restarts from exactly 0), or None (a release).
+        """
+        sol = solver.dense_output()
+        y_e = fr.hold(np.array(sol(t_e), dtype=float))
+        if stopped is not None:
+            y_e[stopped] = 0.0
+        last = None
+        jn = int(np.searchsorted(t_eval, t_e, side="right"))
+        if jn > i:
+            cols = fr.hold(sol(t_eval[i:jn]))
+            for k in range(i, jn):
+                if not keep(k, cols[:, k - i]):
+                    return None, None, i
+            last = cols[:, -1]
+            i = jn
+        self.peak_at(t_e, y_e)
+        return y_e, (y_e if i == t_eval.size else last), i
 
     def segment(self, ta: float, tb: float, y, last_segment: bool):
         """Integrate ``[ta, tb]`` (between disturbance breakpoints) from ``y``; return ``y(tb)`` or None."""
@@ -323,7 +375,7 @@ def simulate(assembly) -> Record:
     Raises
     ------
     ScenarioError
-        Friction or sampled control (:func:`spa_mj.engines.support.unsupported`).
+        Sampled control (:func:`spa_mj.engines.support.unsupported`).
     """
     require_supported(assembly, "analytic")
     setup0 = time.perf_counter()
@@ -364,5 +416,8 @@ def simulate(assembly) -> Record:
                 extra["unresolved"] = str(exc)
     wall = time.perf_counter() - wall0
     extra["accepted_steps"] = run.accepted
+    if run.rhs.friction is not None:
+        tape.steps += run.rhs.friction.evaluations
+        extra["friction_events"] = run.rhs.friction.events
     return finish(assembly, "analytic", tape, wall, extra, setup_time_s=setup,
                   peak_abs_u=run.peak if run.accepted else None)

@@ -36,17 +36,13 @@ def unsupported(plant, sim, engine: str | None = None) -> str | None:
     engine : {"analytic", "mujoco"}, optional
         The engine to ask about; default ``sim.engine``.
 
-    The rules: the analytic engine has no Coulomb friction and runs
-    continuous control only; on MuJoCo, ``sim.timestep`` must divide
+    The rules: the analytic engine runs continuous control only; on MuJoCo, ``sim.timestep`` must divide
     ``sim.record_dt`` and ``sim.t_final`` into whole steps, in sampled mode
     also ``sim.control_period``, and ``t_final / timestep`` may not exceed
     :func:`max_mujoco_steps`.
     """
     engine = sim.engine if engine is None else engine
     if engine == "analytic":
-        if plant.has_friction:
-            return ("plant.drive_friction/load_friction need sim.engine = 'mujoco' "
-                    "(the analytic engine has no Coulomb friction)")
         if sim.control_mode != "continuous":
             return f"sim.control_mode = '{sim.control_mode}' needs sim.engine = 'mujoco'"
         return None

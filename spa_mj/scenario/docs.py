@@ -28,7 +28,7 @@ key that does not belong to the section's `kind`, a value of the wrong type or
 outside its range, a broken rule between keys or a work limit is refused
 before anything runs: one line on stderr naming the file (or `--set KEY`) and
 the dotted key, exit status 2. A valid scenario that the chosen engine cannot
-run (for example Coulomb friction on the analytic engine) is refused by the
+run (for example sampled control on the analytic engine) is refused by the
 engine's own check, also with exit status 2 (see docs/engines.md).
 
 Units are SI; angles are in radians. Ranges use `[a, b]` for closed and

@@ -281,7 +281,7 @@ def _limit(where: str, key: str, key_value: float, what: str, value: float, limi
 def check_scenario(sc: Scenario, where: str = "<scenario>", origins: dict[str, str] | None = None) -> None:
     """The rules between keys, the work limits, and a trial build of the controller.
 
-    What an engine can run (friction or sampled control on the analytic
+    What an engine can run (sampled control on the analytic
     engine, MuJoCo step divisibility and the MuJoCo step limit) is not checked
     here but after assembly, by :func:`spa_mj.run.pipeline.validate`.
 
