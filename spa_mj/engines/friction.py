@@ -189,7 +189,7 @@ class StickSlip:
                 return t0
 
             def g(t):
-                self._net_at(rhs, t, sol(t))
+                self._net_at(rhs, t, self.hold(sol(t)))
                 return F - abs(self.net[j])
         else:  # slipping: stops when mode * v reaches 0
             if g1 > 0.0 or (g1 == 0.0 and g0 <= 0.0):
@@ -206,6 +206,8 @@ class StickSlip:
                 if pos.size == 0:
                     return t1  # it never left 0 at the solver's resolution
                 back = np.flatnonzero(gs[pos[0]:] <= 0.0)
+                if back.size == 0:  # the dense output disagrees with the step's end in the last bits
+                    return t1
                 k = pos[0] + back[0]
                 t0, t1 = float(ts[k - 1]), float(ts[k])
                 if gs[k] == 0.0:
