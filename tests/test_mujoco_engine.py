@@ -307,7 +307,7 @@ class _Const(Controller):
 
 
 def test_friction_engine_stick_and_slide():
-    """Physics the analytic engine does not have: Coulomb friction on the drive."""
+    """Coulomb friction on the drive: stuck below the breakaway torque, sliding above it."""
     sc = load_scenario(RUN1, ["plant.drive_friction=0.1", 'disturbance.kind="none"', "sim.t_final=0.5",
                               "sim.t_steady=0.25", 'sim.engine="mujoco"', "sim.x0=[0.0, 0.0, 0.0, 0.0]"])
     a = assemble(sc)
