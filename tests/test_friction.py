@@ -111,6 +111,39 @@ def test_torque_ramp_releases_at_F_over_r_and_follows_the_cubic():
     assert r.extra["friction_events"] == 1
 
 
+def test_spring_mass_loses_2F_over_k_per_half_cycle_and_sticks_where_the_spring_cannot_break_away():
+    """The load on the spring, the drive held by its friction, no damping: the classic closed form.
+
+    Each half cycle from a turning point A_n is a cosine of frequency sqrt(k/Jl)
+    about the shifted centre c_n = sign(A_n) F/k, so A_(n+1) = 2 c_n - A_n; the load
+    sticks at the first turning point with |k A_n| <= F and stays there.
+    """
+    F, A0 = 0.3, 0.25
+    a, r = _run(lambda t: 0.0, [f"sim.x0=[{A0}, 0, 0, 0]", "sim.t_final=5", "sim.t_steady=2.5",
+                                "sim.rtol=1e-11", "sim.atol=1e-13"],
+                params={"c11": 0.0, "c12": 0.0}, load_friction=F, drive_friction=10.0)
+    p = a.plant.params
+    assert p.k * A0 / p.gr < 10.0  # the drive never breaks away
+    w = np.sqrt(p.k / p.Jl)
+    expected = np.empty_like(r.t)
+    A, t_n, stops = A0, 0.0, 0
+    while True:
+        if abs(p.k * A) <= F:  # stuck for good
+            expected[r.t >= t_n] = A
+            break
+        c = np.sign(A) * F / p.k
+        half = (r.t >= t_n) & (r.t < t_n + np.pi / w)
+        expected[half] = c + (A - c) * np.cos(w * (r.t[half] - t_n))
+        A, t_n, stops = 2 * c - A, t_n + np.pi / w, stops + 1
+    assert stops >= 3 and t_n < 5.0
+    print(f"{stops} half cycles, stuck at {A:.6g} rad from t = {t_n:.6g} s, "
+          f"max error {np.max(np.abs(r.x[:, 0] - expected)):.3g} rad")
+    assert np.max(np.abs(r.x[:, 0] - expected)) <= 1e-10 * A0  # measured 5.3e-13 rad at rtol 1e-11
+    assert np.all(r.x[:, 2:] == 0.0)  # the drive stayed stuck, exactly
+    assert np.all(r.x[r.t > t_n * (1 + 1e-12), 1] == 0.0)
+    assert r.extra["friction_events"] == stops  # every turning point: a reversal, and the last a stop
+
+
 # ------------------------------------------------------------------ energy
 
 
