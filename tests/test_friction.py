@@ -144,6 +144,15 @@ def test_spring_mass_loses_2F_over_k_per_half_cycle_and_sticks_where_the_spring_
     assert r.extra["friction_events"] == stops  # every turning point: a reversal, and the last a stop
 
 
+def test_a_nan_torque_on_a_stuck_shaft_is_a_divergence_not_hidden_by_the_stick():
+    """The stuck drive's acceleration is held at 0, but a NaN torque still ends the run there."""
+    a, r = _run(lambda t: float("nan") if t > 0.5 else 0.0, ["sim.x0=[0, 0, 0, 0]", "sim.t_final=1",
+                                                             "sim.t_steady=0.5"], drive_friction=0.1, load_friction=0.1)
+    assert r.diverged and "non-finite" in r.reason
+    assert r.t.size == 501 and r.t[-1] == 0.5 and 0.5 < r.diverged_at <= 0.501
+    assert np.all(r.x == 0.0)
+
+
 # ------------------------------------------------------------------ energy
 
 

@@ -94,9 +94,9 @@ class StickSlip:
         for j, ipos, ivel, J, F in self.shafts:
             self.net[j] = J * out[ivel]
             m = self.mode[j]
-            if m == 0:
+            if m == 0:  # a non-finite torque stays visible: the engine's check ends the run
                 out[ipos] = 0.0
-                out[ivel] = 0.0
+                out[ivel] = 0.0 if math.isfinite(out[ivel]) else math.nan
             elif m is not None:
                 out[ivel] -= m * F / J
 
