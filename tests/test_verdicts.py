@@ -276,14 +276,34 @@ def test_margin_leaves_unresolved_values_out():
     assert res["margin"] <= 0.8 < res["bracket"][1] and res["margin"] >= 0.8 - 0.01
 
 
+#: Shipped scenarios on which the sentinel trips at the MuJoCo defaults, and why (measured).
+TRIPS = {
+    # the tuned SPA of the 10 N m round: a = 0.102 puts f4 K near 1e10 1/s, far outside RK4's interval at
+    # any step the refinement may take (h <= 3e-10 s would be needed): the verdict must be unresolved
+    "limit10/tuned/spa.toml": "unresolved",
+    # the tuned SPA of round 1: grid sentinel 0.43 > 0.37 at 2e-5 s, a false alarm (its rms is 0.1 % from the
+    # analytic engine's there); one refinement confirms it: ok
+    "tune/tuned/spa.toml": "ok",
+}
+
+
 @pytest.mark.slow
 def test_sentinel_quiet_on_the_shipped_scenarios():
-    """Every shipped scenario file, on MuJoCo at its defaults (first 1 s): the sentinel does not trip."""
+    """Every shipped scenario file on MuJoCo at its defaults (first 1 s): the sentinel stays quiet, but on
+    the two tuned SPA laws listed in TRIPS, whose verdict the refinement then earns."""
     root = pathlib.Path(__file__).resolve().parents[1] / "experiments"
     files = sorted(p for p in root.rglob("*.toml")
-                   if not any(k in p.read_text(encoding="utf-8") for k in ("[grid]", "[random]", "[space]")))
-    assert len(files) >= 5
+                   if not any(k in p.read_text(encoding="utf-8") for k in ("[grid]", "[random]", "[space]", "[[case]]")))
+    assert len(files) >= 10
+    seen = set()
     for p in files:
-        sc = load_scenario(p, ["sim.engine=mujoco", "sim.t_final=1", "sim.t_steady=0.5", "sim.refine=off"])
+        sc = load_scenario(p, ["sim.engine=mujoco", "sim.t_final=1", "sim.t_steady=0.5"])
         doc = pipeline.run(sc).metrics
-        assert not doc["numerics"]["tripped"], (p.name, doc["numerics"])
+        first = doc["numerics"]["attempts"][0]
+        known = next((v for k, v in TRIPS.items() if p.as_posix().endswith(k)), None)
+        if known is None:
+            assert first["sentinel"] <= numerics.TRIP, (p.name, doc["numerics"])
+        else:
+            seen.add(known)
+            assert first["sentinel"] > numerics.TRIP and doc["status"] == known, (p.name, doc["numerics"])
+    assert seen == set(TRIPS.values())
