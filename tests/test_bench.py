@@ -135,6 +135,7 @@ FIGURES = {
     **{f"step_native_{k}_{i}": g for k, g in (("spa", 1.3), ("full_rbf", 1.5)) for i in ("Euler", "RK4")},
     **{f"step_python_{k}_{i}": None for k in ("spa", "full_rbf") for i in ("Euler", "RK4")},
     "paper_run1_mujoco": 1.5,
+    "verdict_overhead": 1.05,
     "cold_start_mujoco": 1.5,
     "threads_2_over_1": 1.8,
     "batch_2_over_1": None,
@@ -166,6 +167,7 @@ def test_quick_json_end_to_end(capsys):
         else:
             assert f["goal"]["value"] == goal and isinstance(f["met"], bool)
     assert "callbacks that ran: native" in " ".join(doc["figures"]["paper_run1_mujoco"]["notes"])
+    assert "verdicts: ok" in " ".join(doc["figures"]["verdict_overhead"]["notes"])  # a run that does not trip
     cold = " ".join(doc["figures"]["cold_start_mujoco"]["notes"])
     assert "callbacks that ran: native" in cold and "setup_time_s" in cold and "kernel cache:" in cold
     assert doc["goals"]["total"] == 7

@@ -32,6 +32,7 @@ pytest.importorskip("distributed")
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT = 60.0  # s, for the scheduler file and the two workers to appear
 STUDY = """[set]
+"sim.max_tracking_error" = 0
 "sim.t_final" = {t_final}
 "sim.t_steady" = {t_steady}
 "sim.callbacks" = "python"

@@ -83,7 +83,7 @@ def test_a_controller_added_as_the_doc_says_runs_lints_and_regenerates_the_docs(
     # the one line, after the shipped kinds' imports
     init = root / "spa_mj" / "controllers" / "__init__.py"
     lines = init.read_text(encoding="utf-8").splitlines(keepends=True)
-    last = max(i for i, t in enumerate(lines) if t.startswith("from ."))
+    last = max(i for i, t in enumerate(lines) if t.startswith(("from .", "from spa_mj.controllers.")))
     lines.insert(last + 1, line + "\n")
     init.write_text("".join(lines), encoding="utf-8")
     kind = re.search(r'CONTROLLERS\.register\("(\w+)"', module).group(1)

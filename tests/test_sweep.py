@@ -254,7 +254,8 @@ def test_a_sweep_killed_mid_study_resumes_and_cleans_up(tmp_path):
     import sys
     import time
 
-    f = _write(tmp_path, '[set]\n"sim.t_final" = 3.0\n"sim.t_steady" = 1.0\n[grid]\n"plant.k" = [7.0, 8.0, 9.0]\n')
+    f = _write(tmp_path, '[set]\n"sim.max_tracking_error" = 0\n"sim.t_final" = 3.0\n"sim.t_steady" = 1.0\n'
+                         '[grid]\n"plant.k" = [7.0, 8.0, 9.0]\n')
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(REPO), "MPLBACKEND": "Agg"}
     p = subprocess.Popen([sys.executable, "-m", "spa_mj.cli", "sweep", str(f), "--executor", "serial", "--out",

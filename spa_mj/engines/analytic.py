@@ -72,14 +72,19 @@ def work_bound(sim) -> int:
     """The most right-hand-side evaluations one analytic run may spend (docs/engines.md).
 
     ``LIMITS["analytic_evaluations"]`` plus ``LIMITS["analytic_evaluations_per_point"]``
-    per record point: the paper's run 1 spends about 1.3 per record point, so the
-    bound leaves two orders of magnitude; a run that needs more is stopped and
-    reported ``unresolved`` instead of running without bound.
+    per record point at ``rtol >= 1e-8``, the allowance per point growing as
+    ``(1e-8 / rtol) ** (1/5)`` for tighter tolerances (the step of a fifth-order
+    method shrinks so). Measured: paper run 1 spends 1.3 evaluations per record
+    point, the stiff full-weight run 1 42 (394 at rtol 1e-12), so the bound
+    leaves an order of magnitude above the stiffest shipped loop; a run that
+    needs more is stopped and reported ``unresolved`` instead of running
+    without bound.
     """
     from spa_mj.scenario import LIMITS
 
     points = int(round(sim.t_final / sim.record_dt)) + 1
-    return int(LIMITS["analytic_evaluations"] + LIMITS["analytic_evaluations_per_point"] * points)
+    per_point = LIMITS["analytic_evaluations_per_point"] * max(1.0, (1e-8 / sim.rtol) ** 0.2)
+    return int(LIMITS["analytic_evaluations"] + per_point * points)
 
 
 class _Failure(Exception):

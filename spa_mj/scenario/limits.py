@@ -19,7 +19,7 @@ _TABLE = {
     "record_points": (2e6, "", "record points sim.t_final / sim.record_dt"),
     "mujoco_steps": (2e9, "", "MuJoCo steps sim.t_final / sim.timestep (checked when sim.engine = \"mujoco\")"),
     "analytic_evaluations": (1e5, "", "right-hand-side evaluations of one analytic run, plus analytic_evaluations_per_point per record point (checked during the run: a run past it stops as unresolved)"),
-    "analytic_evaluations_per_point": (100, "", "right-hand-side evaluations per record point added to analytic_evaluations"),
+    "analytic_evaluations_per_point": (400, "", "right-hand-side evaluations per record point added to analytic_evaluations, at sim.rtol >= 1e-8 (times (1e-8 / rtol)^(1/5) below)"),
     "noise_samples": (1e7, "", "noise samples sim.t_final / disturbance.dt, and sensor noise samples sim.t_final / (sim.record_dt or, sampled, sim.control_period)"),
     "cycles": (1e4, "", "periods of the reference and of the disturbance in the run, frequency × sim.t_final / 2π"),
     "rbf_nodes": (MAX_NODES, "", "entries of controller.rbf.centers (and of a width list)"),
