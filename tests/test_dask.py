@@ -243,7 +243,7 @@ def test_local_cluster_and_a_point_whose_worker_dies_for_good(tmp_path, monkeypa
     dead = next(r for r in rows if r["status"] == "failed")
     assert "KilledWorker" in dead["error"] and not (out / dead["folder"]).exists()
     assert "failed" in stdout.decode()
-    assert "sweep: finished, 2/2 points (ok 1, diverged 0, failed 1, resumed 0)" in err.decode()
+    assert "sweep: finished, 2/2 points (ok 1, lost_track 0, diverged 0, unresolved 0, failed 1, resumed 0)" in err.decode()
     _no_temporaries(out, out / "runs")
     again = run_sweep(f, out, executor="dask", workers=1, quiet=True)
     assert [bool(r.get("resumed")) for r in again] == [r["status"] == "ok" for r in rows]

@@ -163,7 +163,7 @@ def test_toy_kinds_load_with_their_own_keys(toy_kinds, tmp_path):
     owners = [k for k in CONTROLLERS.kinds() if "kd" in {f.name for f in keys_of(CONTROLLERS.get(k).config)}]
     assert owners[-1] == "toy_pd" and len(owners) >= 2  # pid has kd too
     listed = re.escape(", ".join(f"'{k}'" for k in owners))
-    with pytest.raises(ScenarioError, match=rf"'controller.kd' for controller.kind = 'spa'.* {listed}\)$"):
+    with pytest.raises(ScenarioError, match=rf"'controller.kd' for controller.kind = 'spa'.* {listed}; see spa-mj keys controller\)$"):
         load_scenario(None, ["controller.kd=0.1"])
     with pytest.raises(ScenarioError, match=r"controller.kp must be in \[0, 1000\], got 1001"):
         load_scenario(f, ["controller.kp=1001"])
