@@ -170,4 +170,4 @@ def test_quick_json_end_to_end(capsys):
     assert "verdicts: ok" in " ".join(doc["figures"]["verdict_overhead"]["notes"])  # a run that does not trip
     cold = " ".join(doc["figures"]["cold_start_mujoco"]["notes"])
     assert "callbacks that ran: native" in cold and "setup_time_s" in cold and "kernel cache:" in cold
-    assert doc["goals"]["total"] == 7
+    assert doc["goals"]["total"] == sum(g is not None for g in FIGURES.values())
