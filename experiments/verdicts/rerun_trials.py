@@ -41,9 +41,12 @@ else ``unresolved`` if any variant is; else ``failed``. ``tune_status`` in the
 JSON is the status ``spa-mj tune`` now gives the trial (the worst variant in
 the order ok < lost_track < diverged < unresolved < failed).
 
-``--rounds 1`` or ``--kinds spa`` rerun a subset; rows of an earlier invocation
-in the same ``--out`` that this one does not rerun are kept, and the JSON is
-recomputed from all rows. Both files are replaced atomically at the end.
+Both files are replaced (atomically) after every finished run, so an
+interrupted invocation leaves complete files covering the runs done, and the
+JSON says what is pending (``complete``, ``variant_runs_pending``,
+``trials.pending``). A later invocation into the same ``--out`` resumes: it
+keeps every row there and runs only the variants without one (``--redo``
+reruns the selected ones). ``--rounds 1`` and ``--kinds spa`` select a subset.
 """
 
 from __future__ import annotations
@@ -201,42 +204,42 @@ def trial_verdict(statuses: list[str]) -> str:
 
 
 def summarise(rows: list[dict], trials: dict) -> dict:
-    """The counts of ``trial_verdicts.json`` from all rows (``trials``: (round, kind) -> read_trials)."""
-    groups: dict = {key: [] for key, ts in trials.items() if not ts}  # nothing to rerun: complete as it is
+    """The counts of ``trial_verdicts.json`` from the rows done so far (``trials``: (round, kind) -> read_trials).
+
+    Every study is listed; ``variant_runs_pending`` counts the variants of its
+    not-ok trials that have no row yet, and a trial with a pending variant is
+    counted under ``trials_pending``, not under a verdict.
+    """
+    done: dict = {}
     for r in rows:
-        groups.setdefault((int(r["round"]), r["kind"]), []).append(r)
+        done.setdefault((int(r["round"]), r["kind"], int(r["trial"])), {})[int(r["variant"])] = r
     out = {"definitions": {
-        "variant": "old status (default step, MuJoCo) -> new status (run pipeline, refinement on)",
+        "variant": "old status (default step, MuJoCo; 'diverged' then covered a lost reference too) -> new status "
+                   "(run pipeline, refinement on)",
         "trial": "ok only if all variants are ok; lost_or_diverged if any variant lost track or diverged on "
                  "resolved numerics; else unresolved if any variant is; else failed",
         "tune_status": "the worst variant status in the order ok < lost_track < diverged < unresolved < failed "
                        "(what spa-mj tune now records)"},
-        "studies": []}
-    for (rnd, kind), rs in sorted(groups.items()):
-        bad = [r for r in rs if r["old_status"] != "ok"]
-        good = [r for r in rs if r["old_status"] == "ok"]
-        new = {}
-        for r in rs:
-            new[r["new_status"]] = new.get(r["new_status"], 0) + 1
-        by_trial: dict = {}
-        for r in rs:
-            by_trial.setdefault(int(r["trial"]), []).append(r)
-        params = {t["trial"]: t["params"] for t in trials.get((rnd, kind), [])}
-        per_trial = []
-        for n, vs in sorted(by_trial.items()):
-            vs = sorted(vs, key=lambda r: int(r["variant"]))
-            st = [r["new_status"] for r in vs]
-            per_trial.append({"trial": n, "params": params.get(n), "old_variant_status": [r["old_status"] for r in vs],
+        "complete": True, "studies": []}
+    for (rnd, kind), ts in sorted(trials.items(), key=lambda kv: (kv[0][0], KINDS.index(kv[0][1]))):
+        rs, per_trial, pending_runs = [], [], 0
+        for t in ts:
+            got = done.get((rnd, kind, t["trial"]), {})
+            rs.extend(got[i] for i in sorted(got))
+            pending_runs += len(t["old"]) - len(got)
+            if len(got) < len(t["old"]):
+                continue
+            st = [got[i]["new_status"] for i in range(len(t["old"]))]
+            per_trial.append({"trial": t["trial"], "params": t["params"], "old_variant_status": t["old"],
                               "new_variant_status": st, "verdict": trial_verdict(st),
                               "tune_status": max(st, key=_RANK.__getitem__)})
+        bad = [r for r in rs if r["old_status"] != "ok"]
+        good = [r for r in rs if r["old_status"] == "ok"]
         tv = [t["verdict"] for t in per_trial]
-        wall = sum(float(r["wall_time_s"]) for r in rs)
-        analytic: dict = {}
-        for r in rs:
-            analytic[r["analytic_status"]] = analytic.get(r["analytic_status"], 0) + 1
+        out["complete"] = out["complete"] and pending_runs == 0
         out["studies"].append({
             "round": rnd, "kind": kind, "tuning_file": str(_paths(rnd, kind)[0].relative_to(ROOT)),
-            "trials_rerun": len(per_trial), "variant_runs": len(rs),
+            "trials_not_ok_before": len(ts), "variant_runs_done": len(rs), "variant_runs_pending": pending_runs,
             "variants_lost_or_diverged_before": {
                 "n": len(bad),
                 "to_ok": sum(r["new_status"] == "ok" for r in bad),
@@ -249,11 +252,13 @@ def summarise(rows: list[dict], trials: dict) -> dict:
                 "to_unresolved": sum(r["new_status"] == "unresolved" for r in good),
                 "to_lost_or_diverged": sum(r["new_status"] in BAD for r in good),
                 "to_failed": sum(r["new_status"] == "failed" for r in good)},
-            "new_variant_status": dict(sorted(new.items())),
+            "new_variant_status": {s: n for s in _RANK if (n := sum(r["new_status"] == s for r in rs))},
             "trials": {"to_ok": tv.count("ok"), "to_unresolved": tv.count("unresolved"),
-                       "stayed_lost_or_diverged": tv.count("lost_or_diverged"), "to_failed": tv.count("failed")},
-            "analytic": dict(sorted(analytic.items())),
-            "wall_time_s": round(wall, 1),
+                       "stayed_lost_or_diverged": tv.count("lost_or_diverged"), "to_failed": tv.count("failed"),
+                       "pending": len(ts) - len(per_trial)},
+            "analytic": {s: n for s in sorted({r["analytic_status"] for r in rs})
+                         if (n := sum(r["analytic_status"] == s for r in rs))},
+            "wall_time_s": round(sum(float(r["wall_time_s"]) for r in rs), 1),
             "per_trial": per_trial,
         })
     return out
@@ -273,6 +278,8 @@ def _args(argv):
     p.add_argument("--workers", type=int, default=2, help="processes running variants at once (default 2)")
     p.add_argument("--rounds", default="1,2", help="comma-separated rounds: 1 (experiments/tune), 2 (limit10)")
     p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated: spa, full_rbf")
+    p.add_argument("--redo", action="store_true",
+                   help="rerun the selected rounds and kinds even where rows exist (default: resume)")
     p.add_argument("--out", default=str(ROOT / "experiments" / "verdicts"), help="folder of the outputs")
     a = p.parse_args(argv)
     if not 1 <= a.workers <= (os.cpu_count() or 1) * 4:
@@ -290,7 +297,7 @@ def _args(argv):
     out = Path(a.out)
     if not out.is_dir():
         raise InputError(f"rerun_trials.py: --out {str(out)[:80]}: no such folder")
-    return a.workers, rounds, kinds, out
+    return a.workers, rounds, kinds, a.redo, out
 
 
 def _old_rows(path: Path) -> list[dict]:
@@ -303,53 +310,70 @@ def _old_rows(path: Path) -> list[dict]:
     return rows
 
 
+def _key(r) -> tuple:
+    return int(r["round"]), r["kind"], int(r["trial"]), int(r["variant"])
+
+
+def _write(out: Path, rows: list[dict], trials: dict, invocation: dict) -> dict:
+    """Replace both outputs (atomically) with ``rows`` and their counts; return the JSON document."""
+    from spa_mj.infra.durable import write_text_atomic
+
+    rows = sorted(rows, key=lambda r: (int(r["round"]), KINDS.index(r["kind"]), int(r["trial"]), int(r["variant"])))
+    doc = summarise(rows, trials)
+    doc["invocation"] = invocation
+    write_text_atomic(out / "trial_verdicts.csv", _csv_text(rows))
+    write_text_atomic(out / "trial_verdicts.json", json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
 def main(argv=None) -> int:
     try:
-        workers, rounds, kinds, out = _args(argv)
+        workers, rounds, kinds, redo, out = _args(argv)
         trials = {(r, k): read_trials(r, k) for r in ROUNDS for k in KINDS}
-        kept = [r for r in _old_rows(out / "trial_verdicts.csv")
-                if not (int(r["round"]) in rounds and r["kind"] in kinds)]
+        have = {_key(r): r for r in _old_rows(out / "trial_verdicts.csv")}
     except InputError as exc:
         print(str(exc)[:300], file=sys.stderr)
         return 2
+    if redo:
+        have = {k: r for k, r in have.items() if not (k[0] in rounds and k[1] in kinds)}
     jobs = []
     for rnd in rounds:
         for kind in kinds:
             toml = str(_paths(rnd, kind)[0].relative_to(ROOT))
             for t in trials[(rnd, kind)]:
                 for i, old in enumerate(t["old"]):
-                    jobs.append({"round": rnd, "kind": kind, "trial": t["trial"], "variant": i, "toml": toml,
-                                 "params": t["params"], "old_status": old, "old_rms": t["old_rms"][i]})
-    # the SPA ladders are the long ones: start them first so the pool ends together
-    jobs.sort(key=lambda j: (j["kind"] != "spa", j["round"], j["trial"], j["variant"]))
-    print(f"{len(jobs)} variant runs ({len(kept)} rows of an earlier invocation kept), {workers} workers", flush=True)
+                    if (rnd, kind, t["trial"], i) not in have:
+                        jobs.append({"round": rnd, "kind": kind, "trial": t["trial"], "variant": i, "toml": toml,
+                                     "params": t["params"], "old_status": old, "old_rms": t["old_rms"][i]})
+    # full_rbf's runs are cheap (its sentinel is 0: only lost runs refine), SPA's go down the whole ladder:
+    # the cheap ones first, then trial by trial, so an interrupted invocation has whole trials of both
+    jobs.sort(key=lambda j: (j["kind"] == "spa", j["round"], j["trial"], j["variant"]))
+    print(f"{len(jobs)} variant runs to do ({len(have)} rows already in {out / 'trial_verdicts.csv'} kept), "
+          f"{workers} workers", flush=True)
     os.chdir(ROOT)  # the tuning files' relative paths
     t0 = time.perf_counter()
-    rows = []
+    invocation = {"rounds": rounds, "kinds": kinds, "workers": workers, "variant_runs": len(jobs)}
+    rows = dict(have)
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(run_variant, j) for j in jobs]
+        futures = [pool.submit(run_variant, j) for j in jobs]  # in trial order: trials complete one by one
         for k, f in enumerate(as_completed(futures), 1):
             r = f.result()
-            rows.append(r)
+            rows[_key(r)] = r
+            # both files after every run: an interrupted invocation leaves complete files, and the next resumes
+            _write(out, list(rows.values()), trials, {**invocation, "elapsed_s": round(time.perf_counter() - t0, 1)})
             print(f"[{k}/{len(jobs)} {time.perf_counter() - t0:7.0f} s] round {r['round']} {r['kind']} trial "
                   f"{r['trial']} v{r['variant']}: {r['old_status']} -> {r['new_status']} "
                   f"({r['attempts'] or r['new_status_reason'][:80]}; {r['wall_time_s']} s)", flush=True)
-    from spa_mj.infra.durable import write_text_atomic
-
-    allrows = sorted([*kept, *rows], key=lambda r: (int(r["round"]), KINDS.index(r["kind"]), int(r["trial"]),
-                                                  int(r["variant"])))
-    doc = summarise(allrows, trials)
-    doc["invocation"] = {"rounds": rounds, "kinds": kinds, "workers": workers, "variant_runs": len(jobs),
-                         "elapsed_s": round(time.perf_counter() - t0, 1)}
-    write_text_atomic(out / "trial_verdicts.csv", _csv_text(allrows))
-    write_text_atomic(out / "trial_verdicts.json", json.dumps(doc, indent=2) + "\n")
+    doc = _write(out, list(rows.values()), trials, {**invocation, "elapsed_s": round(time.perf_counter() - t0, 1)})
     for s in doc["studies"]:
         b, t = s["variants_lost_or_diverged_before"], s["trials"]
-        print(f"round {s['round']} {s['kind']}: {s['trials_rerun']} trials, {b['n']} lost/diverged variants -> "
-              f"{b['to_ok']} ok, {b['to_unresolved']} unresolved, {b['stayed_lost_or_diverged']} still lost/diverged; "
-              f"trials -> {t['to_ok']} ok, {t['to_unresolved']} unresolved, {t['stayed_lost_or_diverged']} lost/diverged")
+        print(f"round {s['round']} {s['kind']}: {s['trials_not_ok_before']} trials, {b['n']} lost/diverged variants "
+              f"-> {b['to_ok']} ok, {b['to_unresolved']} unresolved, {b['stayed_lost_or_diverged']} still "
+              f"lost/diverged; trials -> {t['to_ok']} ok, {t['to_unresolved']} unresolved, "
+              f"{t['stayed_lost_or_diverged']} lost/diverged, {t['pending']} pending "
+              f"({s['variant_runs_pending']} variant runs pending)")
     print(f"elapsed {doc['invocation']['elapsed_s']} s", flush=True)
     return 0
 
