@@ -2,9 +2,17 @@
 
 Run from the repository root::
 
-    nice -n 10 python experiments/verdicts/rerun_trials.py --workers 2
+    python experiments/verdicts/rerun_trials.py --workers 2
 
-COST_NOTE
+Measured cost: 162 variant runs (round 1: 10 spa and 10 full_rbf trials,
+120 runs; round 2: 7 full_rbf trials, 42 runs; round 2's spa study has no
+failed trial) in 50 min of wall time on a loaded 2-core machine (load
+average 6 to 7), as three invocations each resuming the last: round 1 in
+44 min, round 2 in 7 min. One SPA run refined to h/8 is 1 + 2 + 4 + 8 = 15
+times a 3 s run: about 40 s alone, 55 to 110 s under that load; a full_rbf
+run, lost and refined once, 10 to 25 s. That is past a 45 min budget;
+``--rounds 1`` alone (44 min) is within it. Do not ``nice`` it on a loaded
+machine: at nice 10 each worker got a quarter of a core.
 
 The shipped tuning studies (experiments/tune/{spa,full_rbf}.toml, round 1;
 experiments/tune/limit10/{spa,full_rbf}.toml, round 2 under a 10 N m torque
