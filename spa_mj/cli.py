@@ -316,9 +316,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
         _choose_gl(args)
-        from spa_mj.studies.executors import one_blas_thread
+        from spa_mj.infra.blas import one_blas_thread
 
-        with one_blas_thread():  # the same numbers as in a sweep, on any machine (spa_mj.studies.executors)
+        with one_blas_thread():  # the same numbers as in a sweep, on any machine (spa_mj.infra.blas)
             if args.command in MODULE_COMMANDS:
                 return _command_module(MODULE_COMMANDS[args.command][0]).run(args)
             return COMMANDS[args.command](args)

@@ -72,7 +72,7 @@ DEEP = "[grid]\n\"plant.k\" = " + "[" * 200 + "]" * 200 + "\n"
     (DEEP, "nested"),
     ('base = 7\n[grid]\n"plant.k" = [8.0]\n', "base"),
     ('base = "missing.toml"\n[grid]\n"plant.k" = [8.0]\n', "missing.toml"),
-    ('[set]\n"sim.engine" = "analytic"\n"plant.drive_friction" = 0.1\n[grid]\n"plant.k" = [8.0]\n', "mujoco"),
+    ('[set]\n"sim.engine" = "analytic"\n"sim.control_mode" = "sampled"\n[grid]\n"plant.k" = [8.0]\n', "mujoco"),
     (b'[grid]\n"plant.k" = [8.0]\n# caf\xe9\n', "UTF-8"),
 ])
 def test_bad_sweep_exits_2_before_running(tmp_path, capsys, body, word):

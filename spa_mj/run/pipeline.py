@@ -155,6 +155,14 @@ def would_refine(assembly, record) -> bool:
 
 
 def evaluate(assembly, record=None):
+    """:func:`_evaluate` under one BLAS thread (:mod:`spa_mj.infra.blas`): the same bits from any caller."""
+    from spa_mj.infra.blas import one_blas_thread
+
+    with one_blas_thread():
+        return _evaluate(assembly, record)
+
+
+def _evaluate(assembly, record=None):
     """Run ``assembly`` to a verdict. Returns ``(record, metrics)`` (see the module docstring).
 
     ``metrics`` is the complete ``metrics.json`` document of the reported run.

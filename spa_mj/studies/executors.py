@@ -63,6 +63,7 @@ from pathlib import Path, PurePosixPath
 
 from spa_mj.infra.errors import ScenarioError
 from spa_mj.infra.folders import atomic_folder
+from spa_mj.infra.blas import one_blas_thread
 from spa_mj.run.outputs import COLUMNS, OPTIONAL_COLUMNS
 
 __all__ = ["EXECUTORS", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "ExecutorError", "execute", "open_dask",
@@ -113,19 +114,6 @@ def _row(job, doc: dict | None = None, error: str | None = None) -> dict:
     row.update(status=doc["status"], **{k: doc[k] for k in METRIC_COLUMNS},
                **{k: doc[k] for k in OPTIONAL_COLUMNS if k in doc})
     return row
-
-
-def one_blas_thread():
-    """Context manager: the BLAS/LAPACK libraries on one thread inside (restored after).
-
-    threadpoolctl limits the libraries loaded when it is called, so NumPy's and
-    SciPy's (each wheel brings its own OpenBLAS) are loaded first.
-    """
-    import numpy  # noqa: F401
-    import scipy.linalg  # noqa: F401
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _run_into(scenario, folder: Path, plots: bool) -> dict:
