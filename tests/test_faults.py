@@ -122,6 +122,26 @@ def _rewrite_manifest(folder: Path, keep) -> None:
     (folder / "manifest.json").write_text(json.dumps(man), encoding="utf-8")
 
 
+def _kill_the_parent_alone(argv, tmp_path, out) -> None:
+    """Start ``spa-mj ARGV``; once two workers run and a point is done, kill -9 the main process alone:
+    its workers must exit and the study's claim be free within 10 s."""
+    import psutil
+
+    p = _spawn(argv, tmp_path)
+    workers = []
+    try:
+        _wait_for(lambda: len(psutil.Process(p.pid).children()) >= 2 and _done_points(out), p)
+        workers = [c.pid for c in psutil.Process(p.pid).children(recursive=True)]
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=30)
+        took = _claimable_within(out, 10.0)
+        _gone, alive = psutil.wait_procs([psutil.Process(w) for w in workers if psutil.pid_exists(w)], timeout=10)
+        assert not alive, f"workers still alive after their parent died: {alive}"
+    finally:
+        _reap(p, workers)
+    assert took < 10.0
+
+
 # ------------------------------------------------- 1. the lock dies with its process
 
 
@@ -131,23 +151,11 @@ def test_kill_9_of_the_main_process_alone_frees_the_study_within_10_s(tmp_path, 
     """kill -9 of the sweep's main process only (its pool workers are not signalled):
     the workers exit, the claim is free within 10 s and the resume completes the study.
     (Analytic points run in worker processes under ``threads`` too.)"""
-    import psutil
 
     f = _write(tmp_path, TWENTY + '[grid]\n"plant.k" = [7.0, 7.5, 8.0, 8.5, 9.0, 9.5, 10.0, 10.5]\n')
     out = tmp_path / "S"
-    p = _spawn(["sweep", str(f), "--workers", "2", "--executor", executor, "--out", str(out), "--quiet"], tmp_path)
-    workers = []
-    try:
-        _wait_for(lambda: len(psutil.Process(p.pid).children()) >= 2 and _done_points(out), p)
-        workers = [c.pid for c in psutil.Process(p.pid).children(recursive=True)]
-        os.kill(p.pid, signal.SIGKILL)
-        p.wait(timeout=30)
-        took = _claimable_within(out, 10.0)
-        gone, alive = psutil.wait_procs([psutil.Process(w) for w in workers if psutil.pid_exists(w)], timeout=10)
-        assert not alive, f"workers still alive after their parent died: {alive}"
-    finally:
-        _reap(p, workers)
-    assert took < 10.0
+    _kill_the_parent_alone(["sweep", str(f), "--workers", "2", "--executor", executor, "--out", str(out), "--quiet"],
+                           tmp_path, out)
     from spa_mj.studies.sweep import run_sweep
 
     rows = run_sweep(f, out, workers=2, executor=executor, **QUIET)
@@ -157,24 +165,11 @@ def test_kill_9_of_the_main_process_alone_frees_the_study_within_10_s(tmp_path, 
 
 @pytest.mark.slow
 def test_kill_9_of_tune_main_process_alone_frees_the_study_within_10_s(tmp_path):
-    import psutil
 
     tune = _write(tmp_path, TUNE_2S, "t.toml")
     out = tmp_path / "T"
-    p = _spawn(["tune", str(tune), "--trials", "40", "--workers", "2", "--executor", "process", "--out", str(out),
-                "--quiet"], tmp_path)
-    workers = []
-    try:
-        _wait_for(lambda: len(psutil.Process(p.pid).children()) >= 2 and _done_points(out), p)
-        workers = [c.pid for c in psutil.Process(p.pid).children(recursive=True)]
-        os.kill(p.pid, signal.SIGKILL)
-        p.wait(timeout=30)
-        took = _claimable_within(out, 10.0)
-        _gone, alive = psutil.wait_procs([psutil.Process(w) for w in workers if psutil.pid_exists(w)], timeout=10)
-        assert not alive
-    finally:
-        _reap(p, workers)
-    assert took < 10.0
+    _kill_the_parent_alone(["tune", str(tune), "--trials", "40", "--workers", "2", "--executor", "process", "--out",
+                            str(out), "--quiet"], tmp_path, out)
     assert cli.main(["tune", str(tune), "--trials", "1", "--out", str(out), "--executor", "serial", "--quiet"]) == 0
     rows = _rows(out)
     assert rows and all(r["state"] == "COMPLETE" for r in rows)

@@ -32,13 +32,14 @@ import dataclasses
 
 import numpy as np
 
-from spa_mj.run import outputs
+from spa_mj.run import numerics, outputs
+from spa_mj.run.numerics import rel_change
 
 __all__ = ["TOLERANCE", "RTOL_FLOOR", "STEADY_METRICS", "run", "refine", "refinement_problem", "compare",
            "warning_line"]
 
-#: Largest relative change of a steady metric for a converged run.
-TOLERANCE = 0.01
+#: Largest relative change of a steady metric for a converged run (the refinement's too).
+TOLERANCE = numerics.TOLERANCE
 
 #: The smallest ``rtol`` SciPy's ODE solvers accept (they raise smaller values to it).
 RTOL_FLOOR = 100 * float(np.finfo(float).eps)
@@ -90,21 +91,6 @@ def refinement_problem(plant, sim) -> str | None:
     return None if problem is None else f"sim.step_check: the refined run cannot run: {problem}"
 
 
-def _metric(doc: dict, name: str):
-    """The metric as a float or a float vector; None when absent or not all finite."""
-    v = doc.get(name)
-    if v is None or (isinstance(v, list) and any(x is None for x in v)):
-        return None
-    a = np.atleast_1d(np.asarray(v, dtype=float))
-    return a if np.all(np.isfinite(a)) else None
-
-
-def _rel(a: np.ndarray, b: np.ndarray) -> float:
-    """``|a - b| / max(|a|, |b|)`` in the 2-norm (0 when both are 0)."""
-    scale = max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
-    return 0.0 if scale == 0.0 else float(np.linalg.norm(a - b)) / scale
-
-
 def compare(record, fine, t_steady: float) -> dict:
     """The ``step_check`` document of a run and its refined run (without ``refined``).
 
@@ -122,8 +108,7 @@ def compare(record, fine, t_steady: float) -> dict:
     for name in STEADY_METRICS:
         if name == "final_adaptive" and base[name] is None and ref[name] is None:
             continue  # no adaptive state: nothing to compare
-        a, b = _metric(base, name), _metric(ref, name)
-        rel[name] = None if a is None or b is None or a.shape != b.shape else _rel(a, b)
+        rel[name] = rel_change(base.get(name), ref.get(name))
     out = {"rel_change": rel, "converged": False}
     if record.diverged or fine.diverged:
         parts = []
