@@ -413,7 +413,9 @@ def test_a_second_sweep_into_the_same_study_at_once_is_refused(tmp_path):
     import sys
     import time
 
-    f = _write(tmp_path, '[set]\n"sim.t_final" = 5.0\n"sim.t_steady" = 1.0\n[grid]\n"plant.k" = [7.0, 8.0]\n')
+    # long enough that the first sweep is still running when the second has started and been refused
+    # (2 x 5 s points finished within that time on an idle machine, and SIGTERM then met the exiting process)
+    f = _write(tmp_path, '[set]\n"sim.t_final" = 20.0\n"sim.t_steady" = 1.0\n[grid]\n"plant.k" = [7.0, 8.0, 9.0, 10.0]\n')
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(REPO), "MPLBACKEND": "Agg"}
     cmd = [sys.executable, "-m", "spa_mj.cli", "sweep", str(f), "--executor", "serial", "--out", str(out), "--quiet"]
