@@ -319,6 +319,15 @@ def _comparison_md() -> str:
 register("comparison", "docs/tuning.md", _comparison_md, section=True)
 
 
+def _comparison_pilot_md() -> str:
+    from spa_mj.studies.comparison_report import PILOT, load, pilot_markdown
+
+    return pilot_markdown(load(default_root(), PILOT), load(default_root()))
+
+
+register("comparison-pilot", "docs/tuning.md", _comparison_pilot_md, section=True)
+
+
 def _comparison_claim() -> str:
     from spa_mj.studies.comparison_report import claim, load
 

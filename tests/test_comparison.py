@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -216,8 +217,8 @@ def test_comparison_document_and_its_generated_docs(tmp_path):
     means (a lost run scoring the loss threshold), paired intervals, and the sentences written from them."""
     from spa_mj.studies import comparison_report as rep
 
-    plan = cmp.Plan(settings=("limit10",), kinds=("lqr", "pid"), seeds=(0, 1), heldout_n=2, rate_settings=(),
-                    margin_settings=(), n_boot=300)
+    plan = cmp.Plan(settings=("limit10",), kinds=("lqr", "pid"), seeds=(0, 1), trials=2, heldout_n=2,
+                    rate_settings=(), margin_settings=(), n_boot=300)
     lqr = {("same", 0): ("ok", 0.001), ("same", 1): ("ok", 0.002), ("wide", 0): ("ok", 0.003),
            ("wide", 1): ("lost_track", 7.0)}
     pid = {(b, i): ("ok", 0.1 + 0.01 * i) for b in ("same", "wide") for i in range(2)}
@@ -242,5 +243,22 @@ def test_comparison_document_and_its_generated_docs(tmp_path):
     text = rep.markdown(doc)
     assert "Pilot budget" in text and "lqr beats pid" in text and "| lqr | 2 / 4 |" in text
     assert "lqr beats pid" in rep.claim(doc) and "pilot" in rep.claim(doc)
+    budget = sd["budget"]
+    assert budget["complete"] and budget["studies_complete"] == 4 and budget["heldout_runs"] == 16
+    # one study short of the budget: the setting is incomplete, said so, never ranked; the pilot shows it
+    rows = (tmp_path / "tune" / "limit10-lqr-s1" / "trials.csv").read_text().splitlines()
+    (tmp_path / "tune" / "limit10-lqr-s1" / "trials.csv").write_text("\n".join(rows[:-1]) + "\n")
+    short = cmp.build(plan, tmp_path, {}, "cmd")
+    b = short["settings"]["limit10"]["budget"]
+    assert not b["complete"] and b["studies_complete"] == 3 and b["trials"]["lqr-s1"] == 1
+    assert "Incomplete, not ranked:** 3 of 4 studies hold all 2 trials, 16 of 16" in rep.markdown(short)
+    assert "limit10`: incomplete at this budget" in rep.claim(short) and "beats" not in rep.claim(short)
+    assert "| lqr | 2 / 4 |" in rep.pilot_markdown(doc, short) and rep.PILOT in rep.pilot_markdown(doc, short)
+    assert "superseded" in rep.pilot_markdown(doc, doc)
+    # a setting with no study at all: not run yet, no table, not in the standard's count
+    both = cmp.build(dataclasses.replace(plan, settings=("limit10", "effort")), tmp_path, {}, "cmd")
+    assert not both["settings"]["effort"]["budget"]["run"] and not both["standard_met"]
+    effort_text = rep.markdown(both).split("Setting `effort`")[1]
+    assert "**Not run yet**" in effort_text and "| lqr |" not in effort_text
     pngs = rep.figures(doc, tmp_path / "fig")
     assert [p.name for p in pngs] == ["comparison_heldout.png"] and pngs[0].stat().st_size > 1000

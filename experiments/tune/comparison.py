@@ -2,6 +2,7 @@
 
     python experiments/tune/comparison.py [--out results/comparison] [--trials 48] [--seeds 0,1,2]
                                           [--stage all|tune|heldout|rate|margin|json] [--workers 2]
+                                          [--only SETTING,...]
 
 Every stage goes through the tool's own commands (``spa-mj tune``, the sweep
 executors, ``spa-mj margin``) and resumes: a stage finds what an earlier
@@ -60,9 +61,9 @@ def trials_done(folder: Path) -> int:
         return sum(1 for row in csv.DictReader(fh) if row["state"] in ("COMPLETE", "FAIL"))
 
 
-def stage_tune(plan, out: Path, trials: int, workers: int, cost: dict) -> None:
+def stage_tune(plan, out: Path, trials: int, workers: int, cost: dict, only: tuple) -> None:
     for seed in plan.seeds:
-        for setting in plan.settings:
+        for setting in only:
             for kind in plan.kinds:
                 folder = out / "tune" / f"{setting}-{kind}-s{seed}"
                 missing = trials - trials_done(folder)
@@ -76,7 +77,7 @@ def stage_tune(plan, out: Path, trials: int, workers: int, cost: dict) -> None:
                     time.perf_counter() - t0
 
 
-def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict) -> None:
+def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict, only: tuple) -> None:
     """The held-out or rate runs of every study with a best.toml, through the sweep executors."""
     from spa_mj.studies.comparison import heldout_jobs, rate_jobs
     from spa_mj.studies.executors import execute
@@ -84,7 +85,7 @@ def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict) -> None:
     make = heldout_jobs if stage == "heldout" else rate_jobs
     jobs = []
     for seed in plan.seeds:
-        for setting in plan.settings:
+        for setting in only:
             for kind in plan.kinds:
                 study = out / "tune" / f"{setting}-{kind}-s{seed}"
                 if (study / "best.toml").is_file():
@@ -97,10 +98,12 @@ def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict) -> None:
     cost[stage] = cost.get(stage, 0.0) + time.perf_counter() - t0
 
 
-def stage_margin(plan, out: Path, workers: int, cost: dict) -> None:
+def stage_margin(plan, out: Path, workers: int, cost: dict, only: tuple) -> None:
     from spa_mj.studies.comparison import margin_problems
 
     for name, scenario, limit in margin_problems(plan, out):
+        if name.split("-", 1)[0] not in only:
+            continue
         folder = out / "margin" / name
         if (folder / "margin.json").is_file():
             continue
@@ -124,9 +127,15 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--margins", default="", help="settings whose best laws get spa-mj margin on the control "
                                                   "period, comma separated (e.g. sampled); default none")
+    ap.add_argument("--only", default="", help="run the stages for these settings only, comma separated "
+                                               "(comparison.json still covers every setting); default all")
     args = ap.parse_args(argv)
     plan = Plan(seeds=tuple(int(s) for s in args.seeds.split(",")), trials=args.trials, heldout_n=args.heldout_n,
                 margin_settings=tuple(s for s in args.margins.split(",") if s))
+    only = tuple(s for s in args.only.split(",") if s) or plan.settings
+    unknown = [s for s in only if s not in plan.settings]
+    if unknown:
+        ap.error(f"--only: unknown setting {unknown[0]!r}; one of {', '.join(plan.settings)}")
     out = (ROOT / args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     cost_file = out / "cost.json"
@@ -137,21 +146,22 @@ def main(argv=None) -> int:
 
     try:
         if args.stage in ("all", "tune"):
-            stage_tune(plan, out, args.trials, args.workers, cost)
+            stage_tune(plan, out, args.trials, args.workers, cost, only)
         for stage in ("heldout", "rate"):
             if args.stage in ("all", stage):
-                stage_runs(plan, out, stage, args.workers, cost)
+                stage_runs(plan, out, stage, args.workers, cost, only)
         if args.stage in ("all", "margin"):
-            stage_margin(plan, out, args.workers, cost)
+            stage_margin(plan, out, args.workers, cost, only)
     finally:
         save()
     from spa_mj.studies.comparison import build
 
     # the command that makes everything (each stage resumes, so without --stage it redoes nothing twice)
     given = list(argv if argv is not None else sys.argv[1:])
-    while "--stage" in given:
-        i = given.index("--stage")
-        del given[i:i + 2]
+    for option in ("--stage", "--only"):
+        while option in given:
+            i = given.index(option)
+            del given[i:i + 2]
     doc = build(plan, out, cost, command=" ".join(["python", "experiments/tune/comparison.py", *given]))
     target = HERE / "comparison.json"
     target.write_text(json.dumps(doc, indent=1, sort_keys=False) + "\n")

@@ -62,7 +62,7 @@ class Plan:
     seeds: tuple = (0, 1, 2)
     trials: int = 48
     heldout_n: int = 8
-    rate_settings: tuple = ("sampled",)
+    rate_settings: tuple = SETTINGS
     rate_periods: tuple = RATE_PERIODS
     margin_settings: tuple = ()
     margin_range: tuple = (2e-5, 2e-3)
@@ -146,7 +146,7 @@ def _best_studies(plan: Plan, out: Path) -> dict:
 def margin_problems(plan: Plan, out: Path) -> list:
     """``[(name, scenario file, limit)]``: ``spa-mj margin`` of the best study of each (setting, kind) of
     ``plan.margin_settings`` on sim.control_period; the limit is ``margin_factor`` times the nominal rate run
-    nearest to the setting's own period (100 µs sampled; 40 µs, the finest rate, for a continuous setting)."""
+    at the setting's own period (100 µs sampled; 40 µs for a continuous setting, inside the bracket)."""
     from spa_mj.infra.tomlfile import read_toml
 
     probs = []
@@ -307,7 +307,7 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
     """comparison.json from the study folder ``out`` (what exists of it: a stage not run is absent)."""
     root = Path(__file__).resolve().parents[2]
     doc = {"plan": asdict(plan), "command": command, "cost_s": cost, "settings": {}}
-    doc["standard_met"] = plan.trials >= 48 and len(plan.seeds) >= 3 and plan.heldout_n >= 8
+    standard = plan.trials >= 48 and len(plan.seeds) >= 3 and plan.heldout_n >= 8
     for setting in plan.settings:
         sd = {"kinds": {}, "heldout": {}, "rate": {}, "margin": {}}
         held = {(kind, box): _table(plan, out, setting, kind, box) for kind in plan.kinds for box in HELDOUT_BOXES}
@@ -326,6 +326,7 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
             sat = [r["saturated_fraction"] for r in runs if isinstance(r.get("saturated_fraction"), float)]
             kd["saturated_fraction_mean"] = float(np.mean(sat)) if sat else None
             sd["kinds"][kind] = kd
+        sd["budget"] = _budget(plan, sd["kinds"], held, standard)
         for box in HELDOUT_BOXES:
             tabs = {kind: held[(kind, box)][0] for kind in plan.kinds}
             runs = {kind: held[(kind, box)][1] for kind in plan.kinds}
@@ -354,4 +355,18 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
                                                             "unresolved", "monotone", "wall_time_s")}
                 sd["margin"][kind]["study"] = study.name
         doc["settings"][setting] = sd
+    doc["standard_met"] = standard and all(sd["budget"]["complete"] for sd in doc["settings"].values())
     return doc
+
+
+def _budget(plan: Plan, kinds: dict, held: dict, standard: bool) -> dict:
+    """What of one setting's plan has run: trials per study (counted up to the plan's budget), studies
+    holding the whole budget, held-out runs present; ``complete`` when every study and held-out run is."""
+    trials = {f"{kind}-s{seed}": kd["seeds"][str(seed)]["trials"] for kind, kd in kinds.items()
+              for seed in plan.seeds}
+    full = sum(1 for n in trials.values() if n >= plan.trials)
+    runs = sum(len(r) for _, r in held.values())
+    expected = len(held) * len(plan.seeds) * plan.heldout_n
+    return {"trials": trials, "studies": len(trials), "studies_complete": full, "heldout_runs": runs,
+            "heldout_expected": expected, "run": any(trials.values()),
+            "complete": full == len(trials) and runs == expected, "standard": standard}

@@ -13,10 +13,13 @@ import json
 import math
 from pathlib import Path
 
-__all__ = ["ARTEFACT", "load", "markdown", "claim", "figures", "verdicts"]
+__all__ = ["ARTEFACT", "PILOT", "load", "markdown", "pilot_markdown", "claim", "figures", "verdicts"]
 
 ARTEFACT = "experiments/tune/comparison.json"
 """The document, relative to the repository root."""
+PILOT = "experiments/tune/comparison_pilot.json"
+"""The pilot's document (3 seeds × 10 trials, 4 held-out plants per set), kept while a setting of the
+standard run is incomplete."""
 
 _SETTING_DOCS = {
     "limit10": "continuous control, 10 N·m torque limit, score = steady rms error (rad)",
@@ -26,9 +29,9 @@ _SETTING_DOCS = {
 _BOX_DOCS = {"same": "held-out plants from the tuning box", "wide": "held-out plants from the wider box"}
 
 
-def load(root: Path) -> dict | None:
-    """The comparison document under ``root``, or None when it has not been made."""
-    f = Path(root) / ARTEFACT
+def load(root: Path, artefact: str = ARTEFACT) -> dict | None:
+    """The comparison document ``artefact`` under ``root``, or None when it has not been made."""
+    f = Path(root) / artefact
     return json.loads(f.read_text(encoding="utf-8")) if f.is_file() else None
 
 
@@ -67,8 +70,8 @@ def _bounds_cell(kd: dict) -> str:
     return "; ".join(hits) if hits else "none"
 
 
-def markdown(doc: dict | None) -> str:
-    """The generated section of docs/tuning.md."""
+def markdown(doc: dict | None, artefact: str = ARTEFACT) -> str:
+    """The generated section of docs/tuning.md from ``doc``, read from ``artefact``."""
     if doc is None:
         return "No comparison has been run yet (`python experiments/tune/comparison.py`).\n"
     plan = doc["plan"]
@@ -77,15 +80,24 @@ def markdown(doc: dict | None) -> str:
               f"{plan['heldout_n']} plants per held-out set, 20 s held-out runs")
     if doc.get("standard_met"):
         lines.append(f"Budget: {budget}.")
+    elif _standard_plan(doc):
+        lines.append(f"Budget: {budget}. A setting whose studies have not all run to this budget says so below "
+                     "and is not ranked.")
     else:
         lines.append(f"**Pilot budget, below the standard of 3 seeds × 48 trials × 8 held-out plants:** {budget}. "
                      "The numbers below are measured, but this budget cannot rank the controllers; read the "
                      "intervals, not the means.")
     lines.append("")
-    lines.append(f"From [comparison.json](../{ARTEFACT}), made by `{doc['command']}`; measured cost "
+    lines.append(f"From [{Path(artefact).name}](../{artefact}), made by `{doc['command']}`; measured cost "
                  f"{_cost(doc):.0f} s wall on the 2-core machine the study ran on.")
     for setting, sd in doc["settings"].items():
         lines += ["", f"#### Setting `{setting}`: {_SETTING_DOCS.get(setting, setting)}", ""]
+        state = _incomplete(sd, plan)
+        if state:
+            lines.append(state)
+            if not sd.get("budget", {}).get("run", True):
+                continue
+            lines.append("")
         lines.append("| controller | finite trials / trials | best tuning score per seed | best on a bound | "
                      "held-out, tuning box: mean [95 % CI] | held-out, wider box: mean [95 % CI] | "
                      "mean saturated share (held-out) | max f4·K along the runs (1/s) | "
@@ -116,6 +128,36 @@ def markdown(doc: dict | None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _standard_plan(doc: dict) -> bool:
+    plan = doc["plan"]
+    return plan["trials"] >= 48 and len(plan["seeds"]) >= 3 and plan["heldout_n"] >= 8
+
+
+def _incomplete(sd: dict, plan: dict) -> str | None:
+    """The sentence saying that a setting has not run to the plan's budget, or None when it has (or the
+    document predates the per-setting budget)."""
+    b = sd.get("budget")
+    if b is None or b["complete"]:
+        return None
+    if not b["run"]:
+        return f"**Not run yet** at this budget ({plan['trials']} trials per seed)."
+    return (f"**Incomplete, not ranked:** {b['studies_complete']} of {b['studies']} studies hold all "
+            f"{plan['trials']} trials, {b['heldout_runs']} of {b['heldout_expected']} held-out runs have run; "
+            "the numbers below are of what has run.")
+
+
+def pilot_markdown(pilot: dict | None, doc: dict | None) -> str:
+    """The pilot's section of docs/tuning.md: its settings that the standard run ``doc`` has not completed."""
+    if pilot is None:
+        return "No pilot is kept.\n"
+    keep = [s for s in pilot["settings"]
+            if doc is None or s not in doc["settings"] or _incomplete(doc["settings"][s], doc["plan"])]
+    if not keep:
+        return "Every setting of the pilot has run to the standard budget above: the pilot is superseded.\n"
+    sub = dict(pilot, settings={s: pilot["settings"][s] for s in keep})
+    return markdown(sub, PILOT)
+
+
 def _margin_cell(mg: dict | None, hi: float) -> str:
     if mg is None:
         return "not run"
@@ -137,6 +179,9 @@ def claim(doc: dict | None) -> str:
         return "**Tuned comparison:** not run yet (`python experiments/tune/comparison.py`).\n"
     parts = []
     for setting, sd in doc["settings"].items():
+        if _incomplete(sd, doc["plan"]):
+            parts.append(f"`{setting}`: {'not run yet' if not sd['budget']['run'] else 'incomplete'} at this budget")
+            continue
         beats = [v.split(" (")[0] for v in verdicts(sd["heldout"].get("same", {})) if " beats " in v]
         parts.append(f"`{setting}`: " + ("; ".join(beats) if beats else "no difference resolved"))
     rates = []
