@@ -63,9 +63,9 @@ def _copy_checkout(root: Path) -> None:
     shutil.copy2(REPO / "README.md", root / "README.md")  # it holds generated sections too
     # the artefacts outside docs/ that generated sections read
     from spa_mj.docs_gen.artefacts import ARTEFACTS
-    from spa_mj.studies.comparison_report import ARTEFACT
+    from spa_mj.studies.comparison_report import ARTEFACT, PILOT
 
-    for rel in {a.path for a in ARTEFACTS.values()} | {ARTEFACT}:
+    for rel in {a.path for a in ARTEFACTS.values()} | {ARTEFACT, PILOT}:
         if not rel.startswith("docs/") and (REPO / rel).is_file():
             (root / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / rel, root / rel)
