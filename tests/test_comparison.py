@@ -254,7 +254,9 @@ def test_comparison_document_and_its_generated_docs(tmp_path):
     assert "Incomplete, not ranked:** 3 of 4 studies hold all 2 trials, 16 of 16" in rep.markdown(short)
     assert "limit10`: incomplete at this budget" in rep.claim(short) and "beats" not in rep.claim(short)
     assert "| lqr | 2 / 4 |" in rep.pilot_markdown(doc, short) and rep.PILOT in rep.pilot_markdown(doc, short)
-    assert "superseded" in rep.pilot_markdown(doc, doc)
+    assert "the pilot itself" in rep.pilot_markdown(doc, doc)
+    standard = dict(doc, command="standard", plan=dict(doc["plan"], trials=48, seeds=[0, 1, 2], heldout_n=8))
+    assert "superseded" in rep.pilot_markdown(doc, standard)
     # a setting with no study at all: not run yet, no table, not in the standard's count
     both = cmp.build(dataclasses.replace(plan, settings=("limit10", "effort")), tmp_path, {}, "cmd")
     assert not both["settings"]["effort"]["budget"]["run"] and not both["standard_met"]

@@ -150,8 +150,10 @@ def pilot_markdown(pilot: dict | None, doc: dict | None) -> str:
     """The pilot's section of docs/tuning.md: its settings that the standard run ``doc`` has not completed."""
     if pilot is None:
         return "No pilot is kept.\n"
-    keep = [s for s in pilot["settings"]
-            if doc is None or s not in doc["settings"] or _incomplete(doc["settings"][s], doc["plan"])]
+    if doc is not None and doc.get("command") == pilot.get("command"):
+        return "The comparison above is the pilot itself: no standard run has been built yet.\n"
+    keep = [s for s in pilot["settings"] if doc is None or not _standard_plan(doc) or s not in doc["settings"]
+            or _incomplete(doc["settings"][s], doc["plan"])]
     if not keep:
         return "Every setting of the pilot has run to the standard budget above: the pilot is superseded.\n"
     sub = dict(pilot, settings={s: pilot["settings"][s] for s in keep})
