@@ -248,7 +248,7 @@ def test_comparison_document_and_its_generated_docs(tmp_path):
     # one study short of the budget: the setting is incomplete, said so, never ranked; the pilot shows it
     rows = (tmp_path / "tune" / "limit10-lqr-s1" / "trials.csv").read_text().splitlines()
     (tmp_path / "tune" / "limit10-lqr-s1" / "trials.csv").write_text("\n".join(rows[:-1]) + "\n")
-    short = cmp.build(plan, tmp_path, {}, "cmd")
+    short = cmp.build(plan, tmp_path, {}, "cmd, resumed")
     b = short["settings"]["limit10"]["budget"]
     assert not b["complete"] and b["studies_complete"] == 3 and b["trials"]["lqr-s1"] == 1
     assert "Incomplete, not ranked:** 3 of 4 studies hold all 2 trials, 16 of 16" in rep.markdown(short)
