@@ -117,6 +117,29 @@ def test_bound_holds_without_disturbance():
     assert np.max(np.abs(rec.e) / np.maximum(bound, 1e-12)) > 0.5
 
 
+def test_law_reading_the_network_target_leaves_out_the_eps_term():
+    """eps_law = "law": the law applies -s/(ε f4) itself, so the network's target is ū + s/(ε f4), the
+    surface identity s' = -s/ε + f4 (u_net - ū_net) holds with u_net = u + s/(ε f4), and the bound
+    V' <= -c V + C holds with μ0 measured against that target."""
+    a, rec = run_analytic(*QUICK, "disturbance.kind=none", "controller.eps_law=law")
+    ctrl, sc = a.controller, a.scenario
+    f4 = ctrl.surface.f4
+    a_in, _ = run_analytic(*QUICK, "disturbance.kind=none", "sim.t_final=0.01", "sim.t_steady=0.005")
+    target = T.desired_control(ctrl, rec.t, rec.x)
+    whole = T.desired_control(a_in.controller, rec.t, rec.x)  # same surface and ε, the default reading
+    assert np.allclose(target - whole, rec.s / (ctrl.eps * f4), rtol=1e-12, atol=1e-12)
+    u_net = rec.u + rec.s / (ctrl.eps * f4)
+    rhs = -rec.s / ctrl.eps + f4 * (u_net - target)
+    late = rec.t > 0.5
+    err = np.abs(np.gradient(rec.s, rec.t) - rhs)[late][:-1]
+    assert err.max() <= 1e-3 * np.abs(rhs[late]).max()
+    th = T.check(rec, sc, a)
+    assert th.premises == [] and th.mu0 > 0.0
+    V = rec.s**2 / (2 * f4) + (th.phi - rec.adaptive[:, 0]) ** 2 / (2 * sc.controller.gamma)
+    dV = np.gradient(V, rec.t)
+    assert np.all(dV[1:-1] <= -th.c * V[1:-1] + th.C)
+
+
 def test_disturbance_bound_and_premises():
     a, rec = run_analytic(*QUICK, "sim.t_final=3", "sim.t_steady=1", "disturbance.kind=step",
                           "disturbance.amplitude=0.3", "disturbance.on=load")

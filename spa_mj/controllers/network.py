@@ -72,7 +72,8 @@ class RBFConfig(Section):
 class NetworkConfig(ControllerConfig):
     """Keys of the adaptive RBF controllers: ``eps``, ``gamma``, ``eta`` and ``[controller.rbf]``."""
 
-    eps: float = eps_key("ε > 0; enters through the network input α = [x, s, s/ε, v]")
+    eps: float = eps_key("ε > 0; enters through the network input α = [x, s, s/ε, v] (and, for spa with "
+                         "eps_law = \"law\", through -s/(ε f̂4) in the law)")
     gamma: float = key(10.0, Real(1e-9, 1e9), unit="1", doc="γ: adaptation gain")
     eta: float = key(10.0, Real(1e-9, 1e9), unit="1/s", doc="η: leakage of the adaptive law")
     rbf: RBFConfig = subsection(RBFConfig, "the network: [controller.rbf]")

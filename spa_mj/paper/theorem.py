@@ -133,7 +133,12 @@ class Check:
 
 
 def desired_control(ctrl, t, x) -> np.ndarray:
-    """``ū = -(F(x) + v)/f4 - s/(ε f4)`` at every point (docs/equations.md §4), N m.
+    """The network's target at every point, N m: ``ū = -(F(x) + v)/f4 - s/(ε f4)`` (docs/equations.md §4).
+
+    Under ``eps_law = "law"`` the law applies ``-s/(ε f̂4)`` itself, so the
+    network's target is ``-(F(x) + v)/f4`` alone (docs/equations.md §6,
+    "Where ε enters"; ``f̂4 = f4`` under the theorem's premises), and μ0 is its
+    residual.
 
     Parameters
     ----------
@@ -145,10 +150,11 @@ def desired_control(ctrl, t, x) -> np.ndarray:
         States ``[θ2, θ2', θ1, θ1']``.
     """
     surf = ctrl.surface
+    k_eps = 0.0 if ctrl.eps_law == "law" else 1.0 / (ctrl.eps * surf.f4)
     out = np.empty(len(t))
     for i, (ti, xi) in enumerate(zip(np.asarray(t, dtype=float), np.asarray(x, dtype=float))):
         _, s, v, F = surf.evaluate(float(ti), tuple(float(q) for q in xi))
-        out[i] = -(F + v) / surf.f4 - s / (ctrl.eps * surf.f4)
+        out[i] = -(F + v) / surf.f4 - k_eps * s
     return out
 
 
