@@ -35,6 +35,11 @@ KINDS = ("spa", "full_rbf", "lqr", "pid")
 """The controllers compared."""
 RATE_PERIODS = (1e-5, 4e-5, 1e-4, 1e-3)
 """Control periods of the rate runs, s (10 µs to 1 ms; each a whole multiple of the MuJoCo step used)."""
+RATE_STEP = 1e-4
+"""The MuJoCo step of a rate run is ``min(RATE_STEP, T)``, s: as in the sampled setting, where h = T = 1e-4 s
+moved the steady rms by at most 0.17 % from h = 2e-5 s (experiments/tune/comparison/sampled.toml)."""
+MARGIN_STEP = 2e-5
+"""The MuJoCo step of the margin runs, s: every period the margin tries from 20 µs on is a whole multiple."""
 
 #: The held-out plant sets: the tuning box (new draws) and a wider one (extrapolation). Seeds 2 and 3;
 #: the tuning variants use seed 1, so no held-out plant is a tuning plant.
@@ -123,7 +128,7 @@ def rate_jobs(plan: Plan, study: Path, folder: Path) -> list:
     jobs = []
     for T in plan.rate_periods:
         pairs = [("sim.t_final", t_final), ("sim.t_steady", t_steady), ("sim.engine", "mujoco"),
-                 ("sim.control_mode", "sampled"), ("sim.control_period", T), ("sim.timestep", min(2e-5, T))]
+                 ("sim.control_mode", "sampled"), ("sim.control_period", T), ("sim.timestep", min(RATE_STEP, T))]
         jobs.append((len(jobs), {"period": T}, _scenario(study / "best.toml", pairs), folder / f"T{T:.0e}", False))
     return jobs
 
@@ -164,7 +169,7 @@ def margin_problems(plan: Plan, out: Path) -> list:
         from spa_mj.scenario.write import to_toml
 
         pairs = [("sim.engine", "mujoco"), ("sim.control_mode", "sampled"), ("sim.control_period", own),
-                 ("sim.t_final", t_final), ("sim.t_steady", t_steady)]
+                 ("sim.timestep", MARGIN_STEP), ("sim.t_final", t_final), ("sim.t_steady", t_steady)]
         scen.write_text(to_toml(_scenario(study / "best.toml", pairs)))
         probs.append((study.name, scen, plan.margin_factor * float(m["rms_error_ss"])))
     return probs
