@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SETTINGS", "KINDS", "RATE_PERIODS", "HELDOUT_BOXES", "Plan", "score", "heldout_jobs", "rate_jobs",
-           "margin_problems", "bootstrap", "build"]
+__all__ = ["SETTINGS", "KINDS", "RATE_PERIODS", "HELDOUT_BOXES", "STANDARD", "meets_standard", "Plan", "score",
+           "heldout_jobs", "rate_jobs", "margin_problems", "bootstrap", "build"]
 
 SETTINGS = ("limit10", "effort", "sampled")
 """The tuning settings (``experiments/tune/comparison/<setting>.toml``)."""
@@ -56,6 +56,15 @@ LOST_SCORE = 1.0
 (``sim.max_tracking_error`` of the settings): no tracking counts as well as standing still."""
 EFFORT_WEIGHT = 1e-3
 """Weight of ``rms_u`` in the effort setting's score, rad/(N m): 10 N m rms torque weighs as 10 mrad rms error."""
+
+
+STANDARD = {"seeds": 3, "trials": 48, "heldout_n": 8}
+"""The reviewer's standard budget: TPE seeds per controller and setting, trials per seed, plants per held-out set."""
+
+
+def meets_standard(n_seeds: int, trials: int, heldout_n: int) -> bool:
+    """Whether a plan's budget is at least :data:`STANDARD`."""
+    return n_seeds >= STANDARD["seeds"] and trials >= STANDARD["trials"] and heldout_n >= STANDARD["heldout_n"]
 
 
 @dataclass(frozen=True)
@@ -312,7 +321,7 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
     """comparison.json from the study folder ``out`` (what exists of it: a stage not run is absent)."""
     root = Path(__file__).resolve().parents[2]
     doc = {"plan": asdict(plan), "command": command, "cost_s": cost, "settings": {}}
-    standard = plan.trials >= 48 and len(plan.seeds) >= 3 and plan.heldout_n >= 8
+    standard = meets_standard(len(plan.seeds), plan.trials, plan.heldout_n)
     for setting in plan.settings:
         sd = {"kinds": {}, "heldout": {}, "rate": {}, "margin": {}}
         held = {(kind, box): _table(plan, out, setting, kind, box) for kind in plan.kinds for box in HELDOUT_BOXES}

@@ -84,7 +84,10 @@ def markdown(doc: dict | None, artefact: str = ARTEFACT) -> str:
         lines.append(f"Budget: {budget}. A setting whose studies have not all run to this budget says so below "
                      "and is not ranked.")
     else:
-        lines.append(f"**Pilot budget, below the standard of 3 seeds × 48 trials × 8 held-out plants:** {budget}. "
+        from spa_mj.studies.comparison import STANDARD
+
+        lines.append(f"**Pilot budget, below the standard of {STANDARD['seeds']} seeds × {STANDARD['trials']} trials "
+                     f"× {STANDARD['heldout_n']} held-out plants:** {budget}. "
                      "The numbers below are measured, but this budget cannot rank the controllers; read the "
                      "intervals, not the means.")
     lines.append("")
@@ -129,8 +132,10 @@ def markdown(doc: dict | None, artefact: str = ARTEFACT) -> str:
 
 
 def _standard_plan(doc: dict) -> bool:
+    from spa_mj.studies.comparison import meets_standard
+
     plan = doc["plan"]
-    return plan["trials"] >= 48 and len(plan["seeds"]) >= 3 and plan["heldout_n"] >= 8
+    return meets_standard(len(plan["seeds"]), plan["trials"], plan["heldout_n"])
 
 
 def _incomplete(sd: dict, plan: dict) -> str | None:
