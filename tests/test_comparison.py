@@ -257,10 +257,15 @@ def test_comparison_document_and_its_generated_docs(tmp_path):
     assert "the pilot itself" in rep.pilot_markdown(doc, doc)
     standard = dict(doc, command="standard", plan=dict(doc["plan"], trials=48, seeds=[0, 1, 2], heldout_n=8))
     assert "superseded" in rep.pilot_markdown(doc, standard)
+    assert "pilot" not in rep.claim(standard) and "lqr beats pid" in rep.claim(standard)
+    # a setting with rate runs planned but none run: said in one line, no table of dashes, no figure
+    unrated = dict(doc, settings={"limit10": dict(sd, rate={"lqr": {"1e-05": {"values": [None, None]}}})})
+    assert "rate runs have not run yet" in rep.markdown(unrated) and "T = 10 µs" not in rep.markdown(unrated)
     # a setting with no study at all: not run yet, no table, not in the standard's count
     both = cmp.build(dataclasses.replace(plan, settings=("limit10", "effort")), tmp_path, {}, "cmd")
     assert not both["settings"]["effort"]["budget"]["run"] and not both["standard_met"]
     effort_text = rep.markdown(both).split("Setting `effort`")[1]
     assert "**Not run yet**" in effort_text and "| lqr |" not in effort_text
+    assert [p.name for p in rep.figures(both, tmp_path / "fig2")] == ["comparison_heldout.png"]  # no empty panel
     pngs = rep.figures(doc, tmp_path / "fig")
     assert [p.name for p in pngs] == ["comparison_heldout.png"] and pngs[0].stat().st_size > 1000

@@ -120,7 +120,9 @@ def markdown(doc: dict | None, artefact: str = ARTEFACT) -> str:
             sentences = verdicts(held)
             if sentences:
                 lines += ["", f"{_BOX_DOCS[box].capitalize()}: " + "; ".join(sentences) + "."]
-        if sd.get("rate"):
+        if sd.get("rate") and not _rated(sd):
+            lines += ["", "Score against the control period: the rate runs have not run yet."]
+        elif sd.get("rate"):
             periods = list(next(iter(sd["rate"].values())).keys())
             lines += ["", "Score on the nominal plant against the control period (MuJoCo, sampled; mean over "
                       "the seeds [95 % CI]):", ""]
@@ -129,6 +131,17 @@ def markdown(doc: dict | None, artefact: str = ARTEFACT) -> str:
             for kind, per in sd["rate"].items():
                 lines.append(f"| {kind} | " + " | ".join(_ci(per[p]) for p in periods) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _scored(sd: dict) -> bool:
+    """Whether any held-out run of the setting ``sd`` has a score."""
+    return any(r.get("score") is not None for held in sd.get("heldout", {}).values()
+               for runs in held.get("runs", {}).values() for r in runs)
+
+
+def _rated(sd: dict) -> bool:
+    """Whether any rate run of the setting ``sd`` has a score."""
+    return any("mean" in cell for per in sd.get("rate", {}).values() for cell in per.values())
 
 
 def _standard_plan(doc: dict) -> bool:
@@ -202,7 +215,7 @@ def claim(doc: dict | None) -> str:
         extra += " Largest control period holding the nominal score within 10 %: " + ", ".join(rates) + "."
     if gains:
         extra += " Largest f4·K along the held-out runs: " + ", ".join(gains) + "."
-    budget = ("" if doc.get("standard_met") else
+    budget = ("" if _standard_plan(doc) else
               f"a **pilot** ({len(doc['plan']['seeds'])} seeds × {doc['plan']['trials']} trials, "
               f"{doc['plan']['heldout_n']} held-out plants per set: below the standard, not a ranking); ")
     return ("**Tuned comparison** (held-out plants of the tuning box, 95 % bootstrap intervals over seeds and "
@@ -211,8 +224,9 @@ def claim(doc: dict | None) -> str:
             "made by `python experiments/tune/comparison.py`.\n")
 
 
-def figures(doc: dict, folder: Path) -> list[Path]:
-    """``comparison_heldout.png`` and, with rate runs, ``comparison_rate.png`` in ``folder``."""
+def figures(doc: dict, folder: Path, prefix: str = "comparison") -> list[Path]:
+    """``<prefix>_heldout.png`` and, with rate runs, ``<prefix>_rate.png`` in ``folder`` (none for a setting
+    not run yet)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -222,7 +236,9 @@ def figures(doc: dict, folder: Path) -> list[Path]:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
-    settings = list(doc["settings"])
+    settings = [s for s, sd in doc["settings"].items() if _scored(sd)]  # a setting not run yet has no panel
+    if not settings:
+        return written
     boxes = ["same", "wide"]
     fig, axes = plt.subplots(len(boxes), len(settings), figsize=(4.2 * len(settings), 6.5), squeeze=False)
     for j, setting in enumerate(settings):
@@ -247,11 +263,11 @@ def figures(doc: dict, folder: Path) -> list[Path]:
                 ax.set_ylabel("held-out score (rad)")
     fig.suptitle("Held-out scores (grey: each plant and seed; red: mean, 95 % bootstrap CI)", fontsize=10)
     fig.tight_layout()
-    p = folder / "comparison_heldout.png"
+    p = folder / f"{prefix}_heldout.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
     written.append(p)
-    rated = [s for s in settings if doc["settings"][s].get("rate")]
+    rated = [s for s in settings if _rated(doc["settings"][s])]
     if rated:
         fig, axes = plt.subplots(1, len(rated), figsize=(5.5 * len(rated), 4), squeeze=False)
         for j, setting in enumerate(rated):
@@ -270,7 +286,7 @@ def figures(doc: dict, folder: Path) -> list[Path]:
             ax.set_title(f"laws tuned in setting {setting}; 1 rad = lost", fontsize=9)
             ax.legend(fontsize=8)
         fig.tight_layout()
-        p = folder / "comparison_rate.png"
+        p = folder / f"{prefix}_rate.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
         written.append(p)
