@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -61,9 +62,9 @@ def trials_done(folder: Path) -> int:
         return sum(1 for row in csv.DictReader(fh) if row["state"] in ("COMPLETE", "FAIL"))
 
 
-def stage_tune(plan, out: Path, trials: int, workers: int, cost: dict, only: tuple) -> None:
+def stage_tune(plan, out: Path, trials: int, workers: int, cost: dict) -> None:
     for seed in plan.seeds:
-        for setting in only:
+        for setting in plan.settings:
             for kind in plan.kinds:
                 folder = out / "tune" / f"{setting}-{kind}-s{seed}"
                 missing = trials - trials_done(folder)
@@ -77,7 +78,7 @@ def stage_tune(plan, out: Path, trials: int, workers: int, cost: dict, only: tup
                     time.perf_counter() - t0
 
 
-def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict, only: tuple) -> None:
+def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict) -> None:
     """The held-out or rate runs of every study with a best.toml, through the sweep executors."""
     from spa_mj.studies.comparison import heldout_jobs, rate_jobs
     from spa_mj.studies.executors import execute
@@ -85,7 +86,7 @@ def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict, only: tupl
     make = heldout_jobs if stage == "heldout" else rate_jobs
     jobs = []
     for seed in plan.seeds:
-        for setting in only:
+        for setting in plan.settings:
             for kind in plan.kinds:
                 study = out / "tune" / f"{setting}-{kind}-s{seed}"
                 if (study / "best.toml").is_file():
@@ -98,12 +99,10 @@ def stage_runs(plan, out: Path, stage: str, workers: int, cost: dict, only: tupl
     cost[stage] = cost.get(stage, 0.0) + time.perf_counter() - t0
 
 
-def stage_margin(plan, out: Path, workers: int, cost: dict, only: tuple) -> None:
+def stage_margin(plan, out: Path, workers: int, cost: dict) -> None:
     from spa_mj.studies.comparison import margin_problems
 
     for name, scenario, limit in margin_problems(plan, out):
-        if name.split("-", 1)[0] not in only:
-            continue
         folder = out / "margin" / name
         if (folder / "margin.json").is_file():
             continue
@@ -136,6 +135,9 @@ def main(argv=None) -> int:
     unknown = [s for s in only if s not in plan.settings]
     if unknown:
         ap.error(f"--only: unknown setting {unknown[0]!r}; one of {', '.join(plan.settings)}")
+    # the plan the stages run (comparison.json is built from the whole plan)
+    staged = dataclasses.replace(plan, settings=only,
+                                 margin_settings=tuple(s for s in plan.margin_settings if s in only))
     out = (ROOT / args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     cost_file = out / "cost.json"
@@ -146,12 +148,12 @@ def main(argv=None) -> int:
 
     try:
         if args.stage in ("all", "tune"):
-            stage_tune(plan, out, args.trials, args.workers, cost, only)
+            stage_tune(staged, out, args.trials, args.workers, cost)
         for stage in ("heldout", "rate"):
             if args.stage in ("all", stage):
-                stage_runs(plan, out, stage, args.workers, cost, only)
+                stage_runs(staged, out, stage, args.workers, cost)
         if args.stage in ("all", "margin"):
-            stage_margin(plan, out, args.workers, cost, only)
+            stage_margin(staged, out, args.workers, cost)
     finally:
         save()
     from spa_mj.studies.comparison import build
