@@ -269,3 +269,40 @@ def test_comparison_document_and_its_generated_docs(tmp_path):
     assert [p.name for p in rep.figures(both, tmp_path / "fig2")] == ["comparison_heldout.png"]  # no empty panel
     pngs = rep.figures(doc, tmp_path / "fig")
     assert [p.name for p in pngs] == ["comparison_heldout.png"] and pngs[0].stat().st_size > 1000
+
+
+def test_rate_runs_are_ranked_per_control_period(tmp_path):
+    """The rate runs read back: every controller bootstrapped together at each period, so that "A beats B"
+    at a period is written only where the interval of the difference over the seeds excludes zero, a lost
+    run scores the loss threshold, and the best at a period is named only when it beats every other one."""
+    from spa_mj.studies import comparison_report as rep
+
+    plan = cmp.Plan(settings=("limit10",), kinds=("lqr", "pid", "spa"), seeds=(0, 1), trials=2, heldout_n=2,
+                    rate_settings=("limit10",), rate_periods=(1e-5, 1e-3), margin_settings=(), n_boot=400)
+    held = {(b, i): ("ok", 0.01) for b in ("same", "wide") for i in range(2)}
+    # T = 10 µs: lqr 0.001/0.002, pid 0.1/0.11, spa 0.0015/0.5 (one poor seed); T = 1 ms: lqr lost on both
+    # seeds (each scores the loss threshold), pid 0.2/0.21, spa unresolved on both (no score)
+    rate = {"lqr": [("ok", 0.001), ("ok", 0.002), ("lost_track", 9.0), ("lost_track", 9.0)],
+            "pid": [("ok", 0.1), ("ok", 0.11), ("ok", 0.2), ("ok", 0.21)],
+            "spa": [("ok", 0.0015), ("ok", 0.5), ("unresolved", 0.3), ("unresolved", 0.3)]}
+    for kind, runs in rate.items():
+        for seed in (0, 1):
+            _fake_study(tmp_path, "limit10", kind, seed, {"controller.kp": 30.0}, held)
+            for T, (status, rms) in zip((1e-5, 1e-3), runs[seed::2]):
+                f = tmp_path / "rate" / f"limit10-{kind}-s{seed}" / f"T{T:.0e}"
+                f.mkdir(parents=True)
+                (f / "metrics.json").write_text(json.dumps({"status": status, "rms_error_ss": rms}))
+    doc = cmp.build(plan, tmp_path, {}, "cmd")
+    sd = doc["settings"]["limit10"]
+    fast, slow = sd["rate_pairs"]["1e-05"], sd["rate_pairs"]["0.001"]
+    assert fast["lqr-pid"]["excludes_zero"] and fast["lqr-pid"]["hi"] < 0
+    assert not fast["lqr-spa"]["excludes_zero"] and not fast["pid-spa"]["excludes_zero"]
+    assert sd["rate"]["lqr"]["0.001"]["mean"] == cmp.LOST_SCORE and "mean" not in sd["rate"]["spa"]["0.001"]
+    assert slow["lqr-pid"]["excludes_zero"] and slow["lqr-pid"]["lo"] > 0 and set(slow) == {"lqr-pid"}
+    lines = rep.rate_verdicts(sd)
+    assert lines[0].startswith("T = 10 µs: no single best resolved (lowest mean: lqr); lqr beats pid")
+    assert lines[0].endswith("2 of 3 pairs not resolved.")
+    assert lines[1].startswith("T = 1000 µs: **pid is best**") and "pid beats lqr" in lines[1]
+    assert "`limit10` 10 µs none resolved, 1000 µs pid." in rep.claim(doc)
+    assert [p.name for p in rep.figures(doc, tmp_path / "fig")] == ["comparison_heldout.png", "comparison_rate.png"]
+    assert f"- {lines[1]}" in rep.markdown(doc).split("Which controller is best at which control rate")[1]

@@ -347,20 +347,7 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
             stats = bootstrap(tabs, plan.n_boot, plan.boot_seed)
             sd["heldout"][box] = {"runs": runs, **stats}
         if setting in plan.rate_settings:
-            for kind in plan.kinds:
-                tab = np.full((len(plan.seeds), len(plan.rate_periods)), np.nan)
-                for si, seed in enumerate(plan.seeds):
-                    for j, T in enumerate(plan.rate_periods):
-                        m = _metrics(out / "rate" / f"{setting}-{kind}-s{seed}" / f"T{T:.0e}")
-                        if m is not None:
-                            s = score(setting, m)
-                            tab[si, j] = np.nan if s is None else s
-                per = {}
-                for j, T in enumerate(plan.rate_periods):
-                    col = {kind: tab[:, j:j + 1]}
-                    b = bootstrap(col, plan.n_boot, plan.boot_seed)["kinds"].get(kind)
-                    per[repr(T)] = {"values": [None if not np.isfinite(v) else float(v) for v in tab[:, j]], **(b or {})}
-                sd["rate"][kind] = per
+            sd["rate"], sd["rate_pairs"] = _rate(plan, out, setting)
         for (s2, kind), study in _best_studies(plan, out).items():
             f = out / "margin" / study.name / "margin.json"
             if s2 == setting and f.is_file():
@@ -371,6 +358,28 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
         doc["settings"][setting] = sd
     doc["standard_met"] = standard and all(sd["budget"]["complete"] for sd in doc["settings"].values())
     return doc
+
+
+def _rate(plan: Plan, out: Path, setting: str) -> tuple[dict, dict]:
+    """One setting's rate runs read back: ``({kind: {period: {"values", "mean", "lo", "hi", ...}}},
+    {period: pairs})``. At each period the controllers are bootstrapped together (:func:`bootstrap`, one
+    plant, the seeds resampled per controller), so that every pair has its interval."""
+    tabs = {kind: np.full((len(plan.seeds), len(plan.rate_periods)), np.nan) for kind in plan.kinds}
+    for kind, tab in tabs.items():
+        for si, seed in enumerate(plan.seeds):
+            for j, T in enumerate(plan.rate_periods):
+                m = _metrics(out / "rate" / f"{setting}-{kind}-s{seed}" / f"T{T:.0e}")
+                s = None if m is None else score(setting, m)
+                tab[si, j] = np.nan if s is None else s
+    rate = {kind: {} for kind in plan.kinds}
+    pairs = {}
+    for j, T in enumerate(plan.rate_periods):
+        b = bootstrap({kind: tab[:, j:j + 1] for kind, tab in tabs.items()}, plan.n_boot, plan.boot_seed)
+        for kind, tab in tabs.items():
+            rate[kind][repr(T)] = {"values": [None if not np.isfinite(v) else float(v) for v in tab[:, j]],
+                                   **b["kinds"].get(kind, {})}
+        pairs[repr(T)] = b["pairs"]
+    return rate, pairs
 
 
 def _budget(plan: Plan, kinds: dict, held: dict, standard: bool) -> dict:

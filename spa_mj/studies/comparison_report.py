@@ -130,7 +130,49 @@ def markdown(doc: dict | None, artefact: str = ARTEFACT) -> str:
             lines.append("|---|" + "---|" * len(periods))
             for kind, per in sd["rate"].items():
                 lines.append(f"| {kind} | " + " | ".join(_ci(per[p]) for p in periods) + " |")
+            lines += ["", "Which controller is best at which control rate (the same rule: a pair is ordered only "
+                      "where the interval of its difference over the seeds excludes zero):", ""]
+            lines += [f"- {line}" for line in rate_verdicts(sd)]
     return "\n".join(lines) + "\n"
+
+
+def _rate_best(sd: dict) -> dict:
+    """``{period: kind or None}``: at each rate period of the setting ``sd``, the controller whose
+    difference to every other scored controller has an interval below zero."""
+    out = {}
+    for p, pairs in sd.get("rate_pairs", {}).items():
+        scored = [k for k, per in sd["rate"].items() if "mean" in per.get(p, {})]
+        wins = {k: 0 for k in scored}
+        for pair, d in pairs.items():
+            if d["excludes_zero"]:
+                a, b = pair.split("-", 1)
+                wins[a if d["diff"] < 0 else b] += 1
+        best = [k for k in scored if len(scored) > 1 and wins[k] == len(scored) - 1]
+        out[p] = best[0] if best else None
+    return out
+
+
+def rate_verdicts(sd: dict) -> list[str]:
+    """One sentence per control period of the setting ``sd``: the controller that beats every other one
+    there, or that no single best is resolved, then the ordered pairs ("A beats B" only where the interval
+    of A − B excludes zero) and how many pairs are not resolved."""
+    out = []
+    for p, pairs in sd.get("rate_pairs", {}).items():
+        scored = [k for k, per in sd["rate"].items() if "mean" in per.get(p, {})]
+        head = f"T = {float(p) * 1e6:g} µs: "
+        if not scored:
+            out.append(head + "no rate run has a score.")
+            continue
+        beats = [v for v in verdicts({"pairs": pairs}) if " beats " in v]
+        open_ = len(pairs) - len(beats)
+        best = _rate_best(sd)[p]
+        lowest = min(scored, key=lambda k: sd["rate"][k][p]["mean"])
+        lead = (f"**{best} is best** (it beats every other controller)" if best else
+                f"no single best resolved (lowest mean: {lowest})")
+        rest = ("; " + "; ".join(beats)) if beats else ""
+        tail = f"; {open_} of {len(pairs)} pairs not resolved" if open_ else ""
+        out.append(head + lead + rest + tail + ".")
+    return out
 
 
 def _scored(sd: dict) -> bool:
@@ -215,6 +257,11 @@ def claim(doc: dict | None) -> str:
         extra += " Largest control period holding the nominal score within 10 %: " + ", ".join(rates) + "."
     if gains:
         extra += " Largest f4·K along the held-out runs: " + ", ".join(gains) + "."
+    best = [f"`{setting}` " + ", ".join(f"{float(p) * 1e6:g} µs {k or 'none resolved'}" for p, k in _rate_best(sd).items())
+            for setting, sd in doc["settings"].items() if _rated(sd) and not _incomplete(sd, doc["plan"])]
+    if best:
+        extra += (" The controller that beats every other one at each control period (nominal plant, "
+                  "intervals over seeds): " + "; ".join(best) + ".")
     budget = ("" if _standard_plan(doc) else
               f"a **pilot** ({len(doc['plan']['seeds'])} seeds × {doc['plan']['trials']} trials, "
               f"{doc['plan']['heldout_n']} held-out plants per set: below the standard, not a ranking); ")
@@ -277,13 +324,16 @@ def figures(doc: dict, folder: Path, prefix: str = "comparison") -> list[Path]:
                 mean = np.array([per[p].get("mean", np.nan) for p in per], dtype=float)
                 lo = np.array([per[p].get("lo", np.nan) for p in per], dtype=float)
                 hi = np.array([per[p].get("hi", np.nan) for p in per], dtype=float)
-                ax.plot(T, mean, "o-", label=kind)
-                ax.fill_between(T, lo, hi, alpha=0.2)
+                (line,) = ax.plot(T, mean, "o-", label=kind)
+                ax.fill_between(T, lo, hi, alpha=0.2, color=line.get_color())
+                mg = doc["settings"][setting].get("margin", {}).get(kind, {}).get("margin")
+                if mg is not None:  # the best seed's margin (spa-mj margin): dashed, in the law's colour
+                    ax.axvline(mg, color=line.get_color(), ls="--", lw=1)
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel("control period T (s)")
             ax.set_ylabel("score on the nominal plant (rad)")
-            ax.set_title(f"laws tuned in setting {setting}; 1 rad = lost", fontsize=9)
+            ax.set_title(f"laws tuned in setting {setting}; 1 rad = lost; dashed: margin", fontsize=9)
             ax.legend(fontsize=8)
         fig.tight_layout()
         p = folder / f"{prefix}_rate.png"
