@@ -130,9 +130,10 @@ def markdown(doc: dict | None, artefact: str = ARTEFACT) -> str:
             lines.append("|---|" + "---|" * len(periods))
             for kind, per in sd["rate"].items():
                 lines.append(f"| {kind} | " + " | ".join(_ci(per[p]) for p in periods) + " |")
-            lines += ["", "Which controller is best at which control rate (the same rule: a pair is ordered only "
-                      "where the interval of its difference over the seeds excludes zero):", ""]
-            lines += [f"- {line}" for line in rate_verdicts(sd)]
+            if sd.get("rate_pairs"):  # (a document built before the rate runs were ranked has none)
+                lines += ["", "Which controller is best at which control rate (the same rule: a pair is ordered "
+                          "only where the interval of its difference over the seeds excludes zero):", ""]
+                lines += [f"- {line}" for line in rate_verdicts(sd)]
     return "\n".join(lines) + "\n"
 
 
