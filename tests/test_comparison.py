@@ -306,3 +306,7 @@ def test_rate_runs_are_ranked_per_control_period(tmp_path):
     assert "`limit10` 10 µs none resolved, 1000 µs pid." in rep.claim(doc)
     assert [p.name for p in rep.figures(doc, tmp_path / "fig")] == ["comparison_heldout.png", "comparison_rate.png"]
     assert f"- {lines[1]}" in rep.markdown(doc).split("Which controller is best at which control rate")[1]
+    # a seed whose tuning found no law scores the loss threshold at every period, as on the held-out plants
+    (tmp_path / "tune" / "limit10-spa-s1" / "best.toml").unlink()
+    spa = cmp.build(plan, tmp_path, {}, "cmd")["settings"]["limit10"]["rate"]["spa"]
+    assert spa["1e-05"]["values"] == [0.0015, cmp.LOST_SCORE] and spa["0.001"]["values"] == [None, cmp.LOST_SCORE]

@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -272,7 +273,8 @@ def bootstrap(tables: dict, n_boot: int = 4000, seed: int = 0) -> dict:
         a = arrays[k]
         seed_draw = rng.integers(0, a.shape[0], size=(n_boot, a.shape[0]))
         sub = a[seed_draw[:, :, None], var_draw[:, None, :]]  # (n_boot, seeds, variants)
-        with np.errstate(invalid="ignore"):
+        with warnings.catch_warnings():  # a resample of unscored runs only has no mean: NaN, dropped below
+            warnings.simplefilter("ignore", RuntimeWarning)
             boots[k] = np.nanmean(sub.reshape(n_boot, -1), axis=1)
     out = {"kinds": {}, "pairs": {}}
     for k in kinds:
@@ -297,8 +299,7 @@ def _table(plan: Plan, out: Path, setting: str, kind: str, box: str):
     runs = []
     for si, seed in enumerate(plan.seeds):
         study = out / "tune" / f"{setting}-{kind}-s{seed}"
-        if (study / "trials.csv").is_file() and not (study / "best.toml").is_file():
-            # the seed's tuning found no law that tracks: the controller as tuned by it tracks no plant
+        if _no_law(study):
             table[si, :] = LOST_SCORE
             runs += [{"seed": seed, "variant": i, "status": "no_tuned_law", "score": LOST_SCORE}
                      for i in range(plan.heldout_n)]
@@ -360,6 +361,12 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
     return doc
 
 
+def _no_law(study: Path) -> bool:
+    """Whether the seed's tuning ran and found no law that tracks (no ``best.toml``): the controller as
+    tuned by that seed tracks no plant, and scores :data:`LOST_SCORE` on every held-out and rate run."""
+    return (study / "trials.csv").is_file() and not (study / "best.toml").is_file()
+
+
 def _rate(plan: Plan, out: Path, setting: str) -> tuple[dict, dict]:
     """One setting's rate runs read back: ``({kind: {period: {"values", "mean", "lo", "hi", ...}}},
     {period: pairs})``. At each period the controllers are bootstrapped together (:func:`bootstrap`, one
@@ -367,6 +374,9 @@ def _rate(plan: Plan, out: Path, setting: str) -> tuple[dict, dict]:
     tabs = {kind: np.full((len(plan.seeds), len(plan.rate_periods)), np.nan) for kind in plan.kinds}
     for kind, tab in tabs.items():
         for si, seed in enumerate(plan.seeds):
+            if _no_law(out / "tune" / f"{setting}-{kind}-s{seed}"):  # as in the held-out table
+                tab[si, :] = LOST_SCORE
+                continue
             for j, T in enumerate(plan.rate_periods):
                 m = _metrics(out / "rate" / f"{setting}-{kind}-s{seed}" / f"T{T:.0e}")
                 s = None if m is None else score(setting, m)
