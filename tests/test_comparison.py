@@ -310,3 +310,12 @@ def test_rate_runs_are_ranked_per_control_period(tmp_path):
     (tmp_path / "tune" / "limit10-spa-s1" / "best.toml").unlink()
     spa = cmp.build(plan, tmp_path, {}, "cmd")["settings"]["limit10"]["rate"]["spa"]
     assert spa["1e-05"]["values"] == [0.0015, cmp.LOST_SCORE] and spa["0.001"]["values"] == [None, cmp.LOST_SCORE]
+    # a law lost at its own period (40 µs for a continuous setting) has no margin to find: said so, not "not run"
+    own = tmp_path / "rate" / "limit10-lqr-s0" / "T4e-05"
+    own.mkdir(parents=True)
+    (own / "metrics.json").write_text(json.dumps({"status": "lost_track", "rms_error_ss": 3.0}))
+    assert cmp.margin_problems(dataclasses.replace(plan, margin_settings=("limit10",)), tmp_path) == []
+    doc = cmp.build(dataclasses.replace(plan, margin_settings=("limit10",)), tmp_path, {}, "cmd")
+    mg = doc["settings"]["limit10"]["margin"]["lqr"]
+    assert mg["own_status"] == "lost_track" and mg["margin"] is None
+    assert "within 10 %: lqr (limit10) none: lost_track at its own period (40 µs)." in rep.claim(doc)

@@ -158,19 +158,25 @@ def _best_studies(plan: Plan, out: Path) -> dict:
     return best
 
 
+def _own_rate(study: Path, out: Path) -> tuple[float, dict | None]:
+    """``(T, metrics)``: the law's own control period (its setting's, 100 µs sampled; 40 µs for a law tuned in
+    continuous time) and the metrics of its rate run there (None before it has run)."""
+    from spa_mj.infra.tomlfile import read_toml
+
+    sim = read_toml(study / "best.toml", "scenario file").get("sim", {})
+    own = sim.get("control_period", 1e-4) if sim.get("control_mode") == "sampled" else 4e-5
+    return own, _metrics(out / "rate" / study.name / f"T{own:.0e}")
+
+
 def margin_problems(plan: Plan, out: Path) -> list:
     """``[(name, scenario file, limit)]``: ``spa-mj margin`` of the best study of each (setting, kind) of
     ``plan.margin_settings`` on sim.control_period; the limit is ``margin_factor`` times the nominal rate run
     at the setting's own period (100 µs sampled; 40 µs for a continuous setting, inside the bracket)."""
-    from spa_mj.infra.tomlfile import read_toml
-
     probs = []
     for (setting, kind), study in _best_studies(plan, out).items():
         if setting not in plan.margin_settings:
             continue
-        sc = read_toml(study / "best.toml", "scenario file")
-        own = sc["sim"].get("control_period", 1e-4) if sc["sim"].get("control_mode") == "sampled" else 4e-5
-        m = _metrics(out / "rate" / study.name / f"T{own:.0e}")
+        own, m = _own_rate(study, out)
         if m is None or m.get("status") != "ok" or m.get("rms_error_ss") is None:
             continue
         scen = out / "margin" / f"{study.name}.toml"
@@ -356,6 +362,11 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
                 sd["margin"][kind] = {k: m.get(k) for k in ("limit", "margin", "all_pass", "bracket", "first_failure",
                                                             "unresolved", "monotone", "wall_time_s")}
                 sd["margin"][kind]["study"] = study.name
+            elif s2 == setting and setting in plan.margin_settings:
+                own, m = _own_rate(study, out)
+                if m is not None and m.get("status") != "ok":  # margin_problems left it out: no margin to find
+                    sd["margin"][kind] = {"margin": None, "study": study.name, "own_period": own,
+                                          "own_status": m.get("status")}
         doc["settings"][setting] = sd
     doc["standard_met"] = standard and all(sd["budget"]["complete"] for sd in doc["settings"].values())
     return doc

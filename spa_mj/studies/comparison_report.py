@@ -224,8 +224,10 @@ def pilot_markdown(pilot: dict | None, doc: dict | None) -> str:
 def _margin_cell(mg: dict | None, hi: float) -> str:
     if mg is None:
         return "not run"
+    if mg.get("own_status"):
+        return f"none: {mg['own_status']} at its own period ({mg['own_period'] * 1e6:g} µs)"
     if mg.get("all_pass"):
-        return f"≥ {hi:.3g} (every period passed)"
+        return f"≥ {hi:.3g} s (every period passed)"
     return "none passed" if mg.get("margin") is None else f"{mg['margin']:.3g}"
 
 
@@ -250,7 +252,8 @@ def claim(doc: dict | None) -> str:
     rates = []
     for setting, sd in doc["settings"].items():
         for kind, mg in sd.get("margin", {}).items():
-            rates.append(f"{kind} ({setting}) {_margin_cell(mg, doc['plan']['margin_range'][1])} s")
+            cell = _margin_cell(mg, doc["plan"]["margin_range"][1])
+            rates.append(f"{kind} ({setting}) {cell}" + (" s" if cell[0].isdigit() else ""))
     gains = [f"{kind} ({setting}) {kd['max_loop_gain']:.3g}/s" for setting, sd in doc["settings"].items()
              for kind, kd in sd["kinds"].items() if kd.get("max_loop_gain") is not None]
     extra = ""
