@@ -157,7 +157,7 @@ def rate_verdicts(sd: dict) -> list[str]:
     """One sentence per control period of the setting ``sd``: the controller that beats every other one
     there, or that no single best is resolved, then the ordered pairs ("A beats B" only where the interval
     of A − B excludes zero) and how many pairs are not resolved."""
-    out = []
+    out, bests = [], _rate_best(sd)
     for p, pairs in sd.get("rate_pairs", {}).items():
         scored = [k for k, per in sd["rate"].items() if "mean" in per.get(p, {})]
         head = f"T = {float(p) * 1e6:g} µs: "
@@ -166,7 +166,7 @@ def rate_verdicts(sd: dict) -> list[str]:
             continue
         beats = [v for v in verdicts({"pairs": pairs}) if " beats " in v]
         open_ = len(pairs) - len(beats)
-        best = _rate_best(sd)[p]
+        best = bests[p]
         lowest = min(scored, key=lambda k: sd["rate"][k][p]["mean"])
         lead = (f"**{best} is best** (it beats every other controller)" if best else
                 f"no single best resolved (lowest mean: {lowest})")
