@@ -329,6 +329,7 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
     root = Path(__file__).resolve().parents[2]
     doc = {"plan": asdict(plan), "command": command, "cost_s": cost, "settings": {}}
     standard = meets_standard(len(plan.seeds), plan.trials, plan.heldout_n)
+    best = _best_studies(plan, out)
     for setting in plan.settings:
         sd = {"kinds": {}, "heldout": {}, "rate": {}, "margin": {}}
         held = {(kind, box): _table(plan, out, setting, kind, box) for kind in plan.kinds for box in HELDOUT_BOXES}
@@ -355,7 +356,7 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
             sd["heldout"][box] = {"runs": runs, **stats}
         if setting in plan.rate_settings:
             sd["rate"], sd["rate_pairs"] = _rate(plan, out, setting)
-        for (s2, kind), study in _best_studies(plan, out).items():
+        for (s2, kind), study in best.items():
             f = out / "margin" / study.name / "margin.json"
             if s2 == setting and f.is_file():
                 m = json.loads(f.read_text())

@@ -45,14 +45,19 @@ def verdicts(held: dict) -> list[str]:
     """The pairwise sentences of one held-out set: "A beats B" only where the interval of A − B excludes zero."""
     out = []
     for pair, d in held.get("pairs", {}).items():
-        a, b = pair.split("-", 1)
         iv = f"(difference {d['diff']:+.3g}, 95 % interval [{d['lo']:+.3g}, {d['hi']:+.3g}])"
+        win, lose = _order(pair, d)
         if d["excludes_zero"]:
-            win, lose = (a, b) if d["diff"] < 0 else (b, a)
             out.append(f"{win} beats {lose} {iv}")
         else:
-            out.append(f"{a} and {b}: no difference resolved {iv}")
+            out.append(" and ".join(pair.split("-", 1)) + f": no difference resolved {iv}")
     return out
+
+
+def _order(pair: str, d: dict) -> tuple[str, str]:
+    """``(lower, higher)``: the two controllers of ``pair`` ("A-B", ``d["diff"]`` = A − B) by mean score."""
+    a, b = pair.split("-", 1)
+    return (a, b) if d["diff"] < 0 else (b, a)
 
 
 def _trials_cell(kd: dict) -> str:
@@ -142,15 +147,19 @@ def _rate_best(sd: dict) -> dict:
     difference to every other scored controller has an interval below zero."""
     out = {}
     for p, pairs in sd.get("rate_pairs", {}).items():
-        scored = [k for k, per in sd["rate"].items() if "mean" in per.get(p, {})]
+        scored = _scored_at(sd, p)
         wins = {k: 0 for k in scored}
         for pair, d in pairs.items():
             if d["excludes_zero"]:
-                a, b = pair.split("-", 1)
-                wins[a if d["diff"] < 0 else b] += 1
+                wins[_order(pair, d)[0]] += 1
         best = [k for k in scored if len(scored) > 1 and wins[k] == len(scored) - 1]
         out[p] = best[0] if best else None
     return out
+
+
+def _scored_at(sd: dict, p: str) -> list[str]:
+    """The controllers of the setting ``sd`` with a scored rate run at the period ``p``."""
+    return [k for k, per in sd["rate"].items() if "mean" in per.get(p, {})]
 
 
 def rate_verdicts(sd: dict) -> list[str]:
@@ -159,7 +168,7 @@ def rate_verdicts(sd: dict) -> list[str]:
     of A − B excludes zero) and how many pairs are not resolved."""
     out, bests = [], _rate_best(sd)
     for p, pairs in sd.get("rate_pairs", {}).items():
-        scored = [k for k, per in sd["rate"].items() if "mean" in per.get(p, {})]
+        scored = _scored_at(sd, p)
         head = f"T = {float(p) * 1e6:g} µs: "
         if not scored:
             out.append(head + "no rate run has a score.")
@@ -221,14 +230,15 @@ def pilot_markdown(pilot: dict | None, doc: dict | None) -> str:
     return markdown(sub, PILOT)
 
 
-def _margin_cell(mg: dict | None, hi: float) -> str:
+def _margin_cell(mg: dict | None, hi: float, unit: str = "") -> str:
+    """One law's margin as written: the period (followed by ``unit``), or why there is none."""
     if mg is None:
         return "not run"
     if mg.get("own_status"):
         return f"none: {mg['own_status']} at its own period ({mg['own_period'] * 1e6:g} µs)"
     if mg.get("all_pass"):
         return f"≥ {hi:.3g} s (every period passed)"
-    return "none passed" if mg.get("margin") is None else f"{mg['margin']:.3g}"
+    return "none passed" if mg.get("margin") is None else f"{mg['margin']:.3g}{unit}"
 
 
 def _cost(doc: dict) -> float:
@@ -252,8 +262,7 @@ def claim(doc: dict | None) -> str:
     rates = []
     for setting, sd in doc["settings"].items():
         for kind, mg in sd.get("margin", {}).items():
-            cell = _margin_cell(mg, doc["plan"]["margin_range"][1])
-            rates.append(f"{kind} ({setting}) {cell}" + (" s" if cell[0].isdigit() else ""))
+            rates.append(f"{kind} ({setting}) {_margin_cell(mg, doc['plan']['margin_range'][1], ' s')}")
     gains = [f"{kind} ({setting}) {kd['max_loop_gain']:.3g}/s" for setting, sd in doc["settings"].items()
              for kind, kd in sd["kinds"].items() if kd.get("max_loop_gain") is not None]
     extra = ""
