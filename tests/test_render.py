@@ -1,8 +1,9 @@
 """The rendered view of the drive: cmd.xml's visuals change no physics; spa-mj render and model.png.
 
-* The visual geometry (geoms, mocap bodies, lights, camera) is stripped from
-  cmd.xml and the stripped model compiled and run beside the full one: the
-  compiled inertias and the closed-loop MuJoCo trajectories are bit-identical.
+* The engines step cmd.xml stripped of its visual geometry (geoms, mocap
+  bodies, lights, camera: ``physics_text``); run beside the full model (the
+  one rendering builds), the compiled inertias and the closed-loop MuJoCo
+  trajectories are bit-identical.
 * The poses MuJoCo puts in its scene (``mjv_updateScene``, no GL needed) are
   the recorded angles: the disks' index marks at θ1 and θ2, the gear's carrier
   at θ1/gr, the torsion bar's ends at the spring end and θ2, with the drawn
@@ -21,7 +22,6 @@ import math
 import os
 import subprocess
 import sys
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import mujoco
@@ -37,22 +37,6 @@ from spa_mj.scenario import load_scenario
 RUN1 = str(Path(__file__).resolve().parents[1] / "experiments" / "paper" / "run1_engaged.toml")
 
 
-def physics_only(text: str) -> str:
-    """cmd.xml without anything visual: no geom, mocap body, light, camera, material, texture or <visual>."""
-    root = ET.fromstring(text)
-
-    def strip(parent):
-        for child in list(parent):
-            if child.tag in ("geom", "light", "camera", "visual", "asset") or (
-                    child.tag == "body" and child.get("mocap") == "true"):
-                parent.remove(child)
-            else:
-                strip(child)
-
-    strip(root)
-    return ET.tostring(root, encoding="unicode")
-
-
 def sc_of(*overrides, t_final=0.4):
     return load_scenario(RUN1, ["sim.engine=mujoco", f"sim.t_final={t_final}", f"sim.t_steady={t_final / 2}",
                                 *overrides])
@@ -63,7 +47,7 @@ def sc_of(*overrides, t_final=0.4):
 
 def test_stripping_leaves_two_bodies_and_nothing_visual():
     full = mujoco.MjModel.from_xml_string(M.model_text())
-    bare = mujoco.MjModel.from_xml_string(physics_only(M.model_text()))
+    bare = mujoco.MjModel.from_xml_string(M.physics_text())
     assert full.ngeom > 100 and full.nmocap >= 5 and full.ncam == 1 and full.nlight >= 1
     assert bare.ngeom == 0 and bare.nmocap == 0 and bare.ncam == 0 and bare.nbody == 3
     assert (full.nq, full.nv, full.nu, full.ntendon) == (bare.nq, bare.nv, bare.nu, bare.ntendon) == (2, 2, 2, 1)
@@ -76,27 +60,25 @@ def test_stripping_leaves_two_bodies_and_nothing_visual():
 @pytest.mark.parametrize("overrides", [(), ("plant.backlash=0.004", "plant.drive_friction=0.01"),
                                        ('sim.control_mode="sampled"', "plant.backlash=0.002")])
 def test_visual_geometry_changes_no_physics(monkeypatch, overrides):
-    """The same closed-loop run on cmd.xml and on cmd.xml stripped of its visuals: the same bits."""
+    """The same closed-loop run on cmd.xml stripped of its visuals (the engine's own) and on all of it: the same bits."""
     sc = sc_of(*overrides)
-    full = E.simulate(assemble(sc))
-    text = physics_only(M.model_text())
-    monkeypatch.setattr(M, "model_text", lambda: text)
     bare = E.simulate(assemble(sc))
+    monkeypatch.setattr(M, "physics_text", M.model_text)
+    full = E.simulate(assemble(sc))
     assert not full.diverged and full.steps == bare.steps > 10000
     for name in ("t", "x", "u", "adaptive", "e"):
         assert np.array_equal(getattr(full, name), getattr(bare, name)), name
     # and the model really was the stripped one
-    assert "<geom" not in text and "<geom" in full.extra["model_xml"] and "<geom" not in bare.extra["model_xml"]
+    assert "<geom" in full.extra["model_xml"] and "<geom" not in bare.extra["model_xml"]
 
 
-def test_compiled_inertia_and_mass_matrix_unchanged(monkeypatch):
+def test_compiled_inertia_and_mass_matrix_unchanged():
     plant = sc_of("plant.backlash=0.004").plant.model
     sim = sc_of().sim
-    models = [M.compile_model(plant, sim)]
-    text = physics_only(M.model_text())
-    monkeypatch.setattr(M, "model_text", lambda: text)
-    models.append(M.compile_model(plant, sim))
-    full, bare = models
+    full = M.compile_spec(M.build_spec(plant, sim, visuals=True))
+    bare = M.compile_model(plant, sim)
+    assert full.ngeom > 100 and bare.ngeom == 0
+    models = [full, bare]
     for name in ("drive", "load"):
         assert np.array_equal(full.body(name).inertia, bare.body(name).inertia)
         assert full.body(name).mass[0] == bare.body(name).mass[0] == 1.0

@@ -61,7 +61,7 @@ def visual_model(plant, width: int = 640, height: int = 480):
     """
     from spa_mj.engines.mujoco.model import build_spec, compile_spec
 
-    spec = build_spec(plant, SimpleNamespace(timestep=1e-3, integrator="RK4"))
+    spec = build_spec(plant, SimpleNamespace(timestep=1e-3, integrator="RK4"), visuals=True)
     dog = spec.geom("dog")
     r, half_r, half_w = float(dog.pos[0]), float(dog.size[0]), float(dog.size[1])
     closed = 2.0 * math.atan(half_w / (r - half_r))  # jaw angle touching the dog at its inner corners

@@ -20,6 +20,14 @@ from an installed wheel alike) and applies, by ``mujoco.MjSpec`` edits:
   the motor ``dyntype none``) and the joint the ``disturbance`` actuator
   acts on.
 
+The physics runs on cmd.xml without its visual elements (:func:`physics_text`:
+no geom, mocap body, light, camera, texture, material or ``<visual>``): every
+geom of cmd.xml is massless and contact-free, so they change no number
+(tests/test_render.py checks the bits), but MuJoCo computes their poses at
+every stage: RK4 steps the full model in 12.8 µs and the bare one in 4.9 µs
+(measured, docs/engines.md "What a step costs"). Rendering builds the full
+model (``visuals=True``).
+
 Compiled without callbacks installed, the two user actuators produce no
 force and ``act_dot = 0`` (MuJoCo's behaviour for user dynamics/bias without
 a callback): the compiled model is then the passive drive of
@@ -42,6 +50,8 @@ passes the plant, the sim settings and ``n_act``.
 
 from __future__ import annotations
 
+import functools
+import xml.etree.ElementTree as ET
 from importlib import resources
 
 import mujoco
@@ -56,6 +66,7 @@ __all__ = [
     "INTEGRATORS",
     "stiction_solref",
     "model_text",
+    "physics_text",
     "build_spec",
     "compile_model",
     "compile_spec",
@@ -96,7 +107,32 @@ def model_text() -> str:
     return resources.files(package).joinpath(name).read_text(encoding="utf-8")
 
 
-def build_spec(plant, sim, n_act: int = 0, disturbance_on: str = "drive") -> mujoco.MjSpec:
+#: MJCF elements that only draw: removed by :func:`physics_text` (and a body with ``mocap="true"``).
+VISUAL_TAGS = ("geom", "light", "camera", "visual", "asset")
+
+
+@functools.lru_cache(maxsize=1)
+def _physics_of(text: str) -> str:
+    root = ET.fromstring(text)
+
+    def strip(parent):
+        for child in list(parent):
+            if child.tag in VISUAL_TAGS or (child.tag == "body" and child.get("mocap") == "true"):
+                parent.remove(child)
+            else:
+                strip(child)
+
+    strip(root)
+    return ET.tostring(root, encoding="unicode")
+
+
+def physics_text() -> str:
+    """:func:`model_text` without the elements that only draw (:data:`VISUAL_TAGS`, mocap bodies)."""
+    return _physics_of(model_text())
+
+
+def build_spec(plant, sim, n_act: int = 0, disturbance_on: str = "drive", *,
+               visuals: bool = False) -> mujoco.MjSpec:
     """cmd.xml with the plant and the sim settings applied by MjSpec edits.
 
     Parameters
@@ -113,6 +149,9 @@ def build_spec(plant, sim, n_act: int = 0, disturbance_on: str = "drive") -> muj
         passive model) makes the motor ``dyntype none`` (bias callback only).
     disturbance_on : {"drive", "load"}
         The joint the ``disturbance`` actuator acts on.
+    visuals : bool
+        Keep the elements that only draw (for rendering); by default the
+        model is :func:`physics_text`, the same dynamics at a third of the cost.
 
     Raises
     ------
@@ -120,7 +159,7 @@ def build_spec(plant, sim, n_act: int = 0, disturbance_on: str = "drive") -> muj
         cmd.xml does not have the tendon ``shaft`` wrapping drive and load.
     """
     p = plant.params
-    spec = mujoco.MjSpec.from_string(model_text())
+    spec = mujoco.MjSpec.from_string(model_text() if visuals else physics_text())
 
     for name, J, c, fr in (
         ("drive", p.Jd, p.c11, plant.drive_friction),
