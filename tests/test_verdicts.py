@@ -152,6 +152,29 @@ def test_refine_off_reports_a_tripped_sentinel_as_unresolved():
     assert "sentinel tripped" in res.status_line and res.exit_code == 3
 
 
+def test_out_of_reach_rule():
+    """A sentinel is out of reach when, halved once per halving left, it is still OUT_OF_REACH trip levels."""
+    edge = numerics.OUT_OF_REACH * numerics.TRIP
+    for left in (0, 1, 3, 11):
+        assert not numerics.out_of_reach(edge * 2 ** left, left)
+        assert numerics.out_of_reach(edge * 2 ** left * (1 + 1e-12), left)
+    assert numerics.out_of_reach(float("nan"), 3) and not numerics.out_of_reach(0.0, 0)
+
+
+@pytest.mark.parametrize("h, runs", [(1e-3, 1), (2e-4, 3)])
+def test_a_sentinel_out_of_reach_is_not_refined(h, runs):
+    """The ideal law's loop gain is 1/ε (module docstring): with ε = 1e-6 s the sentinel is (h/ε)/2.785, 359 at
+    h = 1e-3 s and 72 at 2e-4 s. With two halvings left the finest step would read a quarter of it: 90 is out of
+    the ladder's reach (37 trip levels: unresolved at once), 18 is not, and the ladder is walked (and does not
+    resolve: h/ε = 50 at its finest step)."""
+    res = pipeline.run(_mujoco(*IDEAL, "controller.eps=1e-6", f"sim.timestep={h}", "sim.max_refinements=2"))
+    n = res.metrics["numerics"]
+    assert n["attempts"][0]["sentinel"] == pytest.approx(h / 1e-6 / numerics.STABILITY_INTERVAL["RK4"], rel=1e-9)
+    assert res.status == "unresolved" and res.exit_code == 3 and len(n["attempts"]) == runs
+    assert (f"finest step sim.max_refinements allows, {h / 4:g} s" in res.status_line) == (runs == 1)
+
+
+
 def test_refinement_stops_at_the_step_limit():
     """At exactly LIMITS['mujoco_steps'] steps a run is valid, and the refinement's next halving is refused."""
     from spa_mj.scenario import LIMITS

@@ -53,7 +53,8 @@ import numpy as np
 
 from spa_mj.run.outputs import STEADY_METRICS
 
-__all__ = ["STABILITY_INTERVAL", "IN_STEP_RATIO", "TRIP", "TOLERANCE", "loop_gains", "sentinel", "classify", "agree", "rel_change"]
+__all__ = ["STABILITY_INTERVAL", "IN_STEP_RATIO", "TRIP", "TOLERANCE", "OUT_OF_REACH", "out_of_reach", "loop_gains",
+           "sentinel", "classify", "agree", "rel_change"]
 
 #: Length of the stability interval on the negative real axis, λh, of each MuJoCo integrator for a
 #: force computed by a user callback: Euler's |1 + z| <= 1 ends at z = -2; RK4's
@@ -71,6 +72,24 @@ TRIP = 1.0 / IN_STEP_RATIO
 
 #: Largest relative change of a steady metric between two agreeing steps.
 TOLERANCE = 0.01
+
+#: The refinement gives up early (:func:`out_of_reach`) when a tripped sentinel, halved for every
+#: halving the ladder has left, would still be this many times :data:`TRIP`. The allowance is for the
+#: loop gain of a coarser run overstating the gain of the resolved one: over the thirteen deeper
+#: ladders of docs/engines.md ("Deeper ladders, measured", 69 rungs before the resolved one) it
+#: overstated it by at most 6.6 times (a = 0.18, γ = 16 at h = 2.5e-6 s), by 2.1 times or less on
+#: every other rung.
+OUT_OF_REACH = 100.0
+
+
+def out_of_reach(sentinel: float, halvings_left: int) -> bool:
+    """Can no halving the ladder has left quiet this sentinel? (:data:`OUT_OF_REACH`).
+
+    The ladder's finest step is ``2 ** halvings_left`` times finer; a sentinel that, scaled down by
+    that factor, is still :data:`OUT_OF_REACH` times the trip level will not be quiet there, so
+    the rungs in between are not run (a = 0.102 under a 10 N m limit: 6.5·10⁵ at 2e-5 s over 3 s).
+    """
+    return not sentinel * 0.5 ** halvings_left <= OUT_OF_REACH * TRIP
 
 
 def loop_gains(record, assembly) -> np.ndarray | None:

@@ -17,7 +17,9 @@ and the validation cases. Each rule is applied once:
 Refinement (``sim.refine = "auto"``, MuJoCo): a run whose numerical sentinel
 tripped, that ended ``lost_track`` or ``diverged``, or whose requested step
 check disagreed is rerun at ``timestep / 2``, ``/ 4``, ... up to
-``sim.max_refinements`` halvings (and never past the MuJoCo step limit). It
+``sim.max_refinements`` halvings (and never past the MuJoCo step limit, nor
+on when the sentinel is out of the ladder's reach:
+:func:`spa_mj.run.numerics.out_of_reach`). It
 stops at the first step that agrees with the one before it
 (:func:`spa_mj.run.numerics.agree`: same status, steady metrics within 1 %)
 and whose own sentinel is quiet; that finest run is the result, and
@@ -173,7 +175,7 @@ def _evaluate(assembly, record=None):
     from spa_mj.engines import simulate
     from spa_mj.engines.support import unsupported
     from spa_mj.run import stepcheck
-    from spa_mj.run.numerics import TRIP, agree
+    from spa_mj.run.numerics import OUT_OF_REACH, TRIP, agree, out_of_reach
 
     sim = assembly.sim
     record, extra = stepcheck.run(assembly) if record is None else (record, {})
@@ -189,9 +191,15 @@ def _evaluate(assembly, record=None):
                 reason = ("the numerical sentinel tripped" if sent > TRIP else "the step check disagreed") + \
                          f" at sim.timestep = {sim.timestep:g} s and sim.refine = 'off'"
         else:
-            resolved, why = False, "sim.max_refinements = 0"
+            resolved, why, reach = False, "sim.max_refinements = 0", True
             prev = (doc, status)
             for k in range(1, sim.max_refinements + 1):
+                if out_of_reach(sent, sim.max_refinements - k + 1):
+                    why = (f"the sentinel, {sent:.3g} at {attempts[-1]['timestep']:g} s, would still be above "
+                           f"{OUT_OF_REACH:g} times its trip level at the finest step sim.max_refinements allows, "
+                           f"{sim.timestep / 2 ** sim.max_refinements:g} s")
+                    reach = False
+                    break
                 fine_sim = dataclasses.replace(sim, timestep=sim.timestep / 2 ** k, step_check=False)
                 if unsupported(assembly.plant, fine_sim) is not None:
                     why = f"the next step, {fine_sim.timestep:g} s, passes the MuJoCo step limit"
@@ -209,7 +217,8 @@ def _evaluate(assembly, record=None):
                 prev = (doc, status)
             if not resolved:
                 steps = ", ".join(f"{a['timestep']:g} s {a['status']}" for a in attempts)
-                reason = f"no two successive steps agree with a quiet sentinel ({steps}): {why}"
+                reason = (f"no two successive steps agree with a quiet sentinel ({steps}): {why}" if reach
+                          else f"refined no further ({steps}): {why}")
             if extra:
                 doc["step_check"] = extra["step_check"]  # the step check of the run at sim.timestep
     if not resolved:
