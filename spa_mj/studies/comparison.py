@@ -168,6 +168,13 @@ def _own_rate(study: Path, out: Path) -> tuple[float, dict | None]:
     return own, _metrics(out / "rate" / study.name / f"T{own:.0e}")
 
 
+def _anchor(m: dict | None) -> float | None:
+    """The steady rms (rad) of a law's own-period rate run ``m`` that its margin's limit is drawn from, or
+    None: not run yet, or not ok there (a law lost at its own period has no margin to find)."""
+    ok = m is not None and m.get("status") == "ok"
+    return m.get("rms_error_ss") if ok else None
+
+
 def margin_problems(plan: Plan, out: Path) -> list:
     """``[(name, scenario file, limit)]``: ``spa-mj margin`` of the best study of each (setting, kind) of
     ``plan.margin_settings`` on sim.control_period; the limit is ``margin_factor`` times the nominal rate run
@@ -177,7 +184,8 @@ def margin_problems(plan: Plan, out: Path) -> list:
         if setting not in plan.margin_settings:
             continue
         own, m = _own_rate(study, out)
-        if m is None or m.get("status") != "ok" or m.get("rms_error_ss") is None:
+        rms = _anchor(m)
+        if rms is None:
             continue
         scen = out / "margin" / f"{study.name}.toml"
         scen.parent.mkdir(parents=True, exist_ok=True)
@@ -187,7 +195,7 @@ def margin_problems(plan: Plan, out: Path) -> list:
         pairs = [("sim.engine", "mujoco"), ("sim.control_mode", "sampled"), ("sim.control_period", own),
                  ("sim.timestep", MARGIN_STEP), ("sim.t_final", t_final), ("sim.t_steady", t_steady)]
         scen.write_text(to_toml(_scenario(study / "best.toml", pairs)))
-        probs.append((study.name, scen, plan.margin_factor * float(m["rms_error_ss"])))
+        probs.append((study.name, scen, plan.margin_factor * float(rms)))
     return probs
 
 
@@ -365,7 +373,7 @@ def build(plan: Plan, out: Path, cost: dict, command: str) -> dict:
                 sd["margin"][kind]["study"] = study.name
             elif s2 == setting and setting in plan.margin_settings:
                 own, m = _own_rate(study, out)
-                if m is not None and m.get("status") != "ok":  # margin_problems left it out: no margin to find
+                if m is not None and _anchor(m) is None:  # margin_problems left it out: no margin to find
                     sd["margin"][kind] = {"margin": None, "study": study.name, "own_period": own,
                                           "own_status": m.get("status")}
         doc["settings"][setting] = sd
