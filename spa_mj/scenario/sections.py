@@ -141,7 +141,7 @@ class SimConfig(Section):
             'lost_track or diverged, or a step check disagrees, until two successive steps agree '
             '(docs/engines.md); "off" reports the run as it is (unresolved when the sentinel tripped)',
     )
-    max_refinements: int = key(11, Integer(0, 16), doc="most halvings of sim.timestep by sim.refine = \"auto\" (docs/engines.md: the stiffest loop of the shipped tuning space needs 10 to be quiet)")
+    max_refinements: int = key(11, Integer(0, 16), doc="most halvings of sim.timestep by sim.refine = \"auto\" (docs/engines.md: the stiffest loop of the a x gamma study of SPA's tuning space needs 10 to be quiet)")
     step_check: bool = key(
         False, Boolean(),
         doc="rerun at half the MuJoCo timestep (analytic: rtol and atol / 100) and report the relative change "
