@@ -330,3 +330,24 @@ def test_sentinel_quiet_on_the_shipped_scenarios():
             seen.add(known)
             assert first["sentinel"] > numerics.TRIP and doc["status"] == known, (p.name, doc["numerics"])
     assert seen == set(TRIPS.values())
+
+
+def test_the_default_ladder_reaches_the_a_gamma_studys_stiffest_loop():
+    """docs/engines.md, "How deep the ladder goes": the default sim.max_refinements leaves one halving beyond
+    the rung at which the stiffest loop of experiments/verdicts/spa_a_gamma.toml (its smallest a, largest γ) is
+    quiet by its loop gain on the analytic engine (the implicit reference): f4 K h / 2.785 <= TRIP there."""
+    from spa_mj.scenario import SimConfig
+    from spa_mj.studies.sweep import load_sweep
+
+    study = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "verdicts" / "spa_a_gamma.toml"
+    points = load_sweep(study)
+    stiff = max((p for p in points if p[0]["sim.engine"] == "analytic"),
+                key=lambda p: (-p[0]["controller.a"], p[0]["controller.gamma"]))
+    assert (stiff[0]["controller.a"], stiff[0]["controller.gamma"]) == (
+        min(p[0]["controller.a"] for p in points), max(p[0]["controller.gamma"] for p in points))
+    doc = pipeline.run(stiff[1]).metrics
+    assert doc["status"] == "ok" and doc["max_loop_gain"] > 1e6
+    default = SimConfig()
+    r = numerics.STABILITY_INTERVAL[default.integrator]
+    quiet_at = next(k for k in range(40) if default.timestep / 2 ** k * doc["max_loop_gain"] / r <= numerics.TRIP)
+    assert default.max_refinements == quiet_at + 1, (quiet_at, doc["max_loop_gain"])
