@@ -24,9 +24,9 @@ The physics runs on cmd.xml without its visual elements (:func:`physics_text`:
 no geom, mocap body, light, camera, texture, material or ``<visual>``): every
 geom of cmd.xml is massless and contact-free, so they change no number
 (tests/test_render.py checks the bits), but MuJoCo computes their poses at
-every stage: RK4 steps the full model in 12.8 µs and the bare one in 4.9 µs
-(measured, docs/engines.md "What a step costs"). Rendering builds the full
-model (``visuals=True``).
+every stage: RK4 steps the full model in 11.9 µs and the physics alone in
+4.7 µs (docs/engines.md, "The model: two joints and a tendon"). Rendering
+builds the full model (``visuals=True``).
 
 Compiled without callbacks installed, the two user actuators produce no
 force and ``act_dot = 0`` (MuJoCo's behaviour for user dynamics/bias without
