@@ -174,7 +174,6 @@ def test_a_sentinel_out_of_reach_is_not_refined(h, runs):
     assert (f"finest step sim.max_refinements allows, {h / 4:g} s" in res.status_line) == (runs == 1)
 
 
-
 def test_refinement_stops_at_the_step_limit():
     """At exactly LIMITS['mujoco_steps'] steps a run is valid, and the refinement's next halving is refused."""
     from spa_mj.scenario import LIMITS

@@ -75,10 +75,10 @@ TOLERANCE = 0.01
 
 #: The refinement gives up early (:func:`out_of_reach`) when a tripped sentinel, halved for every
 #: halving the ladder has left, would still be this many times :data:`TRIP`. The allowance is for the
-#: loop gain of a coarser run overstating the gain of the resolved one: over the thirteen deeper
-#: ladders of docs/engines.md ("Deeper ladders, measured", 69 rungs before the resolved one) it
-#: overstated it by at most 6.6 times (a = 0.18, γ = 16 at h = 2.5e-6 s), by 2.1 times or less on
-#: every other rung.
+#: loop gain of a coarser run overstating the gain of the resolved one: over the 28 refined MuJoCo
+#: points of the a × γ study (docs/engines.md, "Measured: SPA's tuning space on both engines"; 136
+#: rungs before the resolved one) it overstated it by at most 6.6 times (a = 0.18, γ = 16 at
+#: h = 2.5e-6 s), 5.0 times once (a = 1, γ = 63 at 2e-5 s), 2.3 times or less on every other rung.
 OUT_OF_REACH = 100.0
 
 
