@@ -184,6 +184,51 @@ def test_sweep_threads_executor_matches_process_executor(tmp_path):
         assert doc.get("callbacks") == ("native" if doc["engine"] == "mujoco" else None)
 
 
+REFINING = """
+[set]
+"sim.engine" = "mujoco"
+"controller.kind" = "ideal"
+"disturbance.kind" = "none"
+"sim.t_final" = 0.2
+"sim.t_steady" = 0.1
+[grid]
+"controller.eps" = [5e-6, 4e-6, 1e-3]
+"""
+
+
+@pytest.mark.parametrize("ex", ["threads", "batch"])
+def test_threads_refine_their_points_in_processes_with_the_same_bits(tmp_path, monkeypatch, ex):
+    """The ideal law's loop gain is 1/ε (tests/test_verdicts.py), its sentinel (h/ε)/2.785: quiet (<= 0.37) from
+    h = 5e-6 s for ε = 5e-6 s (2 halvings) and from 2.5e-6 s for 4e-6 s (3), at once for 1e-3 s. With two
+    workers the two refinements are handed to two processes, one call for both; the rows equal the process
+    executor's (all but wall time), and the quiet point is written by the batch itself."""
+    from spa_mj.studies import executors
+
+    f = tmp_path / "study.toml"
+    f.write_text(REFINING, encoding="utf-8")
+    handed = []
+    real = executors._processes
+
+    def spy(jobs, workers):
+        handed.append((len(jobs), workers))
+        yield from real(jobs, workers)
+
+    monkeypatch.setattr(executors, "_processes", spy)
+    rows = {}
+    for e in (ex, "process"):
+        out = tmp_path / e
+        assert cli.main(["sweep", str(f), "--executor", e, "--workers", "2", "--out", str(out)]) == 0
+        rows[e] = json.loads((out / "summary.json").read_text(encoding="utf-8"))["points"]
+    # the threads' two refinements, then the process executor's three points (and no analytic points to hand on)
+    assert [h for h in handed if h[0]] == [(2, 2), (3, 2)]
+    for a, b in zip(rows[ex], rows["process"], strict=True):
+        assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
+    steps = {r["controller.eps"]: json.loads((tmp_path / ex / r["folder"] / "metrics.json").read_text())["numerics"]
+             for r in rows[ex]}
+    assert [steps[e]["refinements"] for e in (5e-6, 4e-6, 1e-3)] == [2, 3, 0]
+    assert all(steps[e]["resolved"] for e in steps)
+
+
 @pytest.mark.slow
 def test_points_step_on_mujoco_batch(monkeypatch):
     """The wave's points are stepped by mujoco.batch.Batch on the asked threads: every mj_step

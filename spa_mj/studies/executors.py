@@ -213,15 +213,20 @@ def _threaded(jobs: list, workers: int, driver: str = "threads"):
 
     with one_blas_thread():
         assemblies = [validate(job[2]) for job in jobs]
-        yield from _threaded_rows(jobs, assemblies, iter_batch(assemblies, workers, driver))
+        yield from _threaded_rows(jobs, assemblies, iter_batch(assemblies, workers, driver), workers)
 
 
-def _threaded_rows(jobs, assemblies, batch):
+def _threaded_rows(jobs, assemblies, batch, workers: int = 1):
     """The rows of a batch's runs: each run's verdict and its folder.
 
     A run whose verdict needs refinement (:func:`spa_mj.run.pipeline.would_refine`)
     is refined after the batch has finished: the batch holds the process's
-    MuJoCo callbacks while it steps.
+    MuJoCo callbacks while it steps, and one process has one set of them, so
+    its refinements could only run one after the other. With ``workers > 1``
+    and more than one such point they go to ``workers`` processes instead
+    (:func:`_processes`: each point run again from its scenario, refinement
+    included; the same bits, since a run does not depend on its executor),
+    so deep ladders run side by side.
     """
     from spa_mj.run.pipeline import evaluate, would_refine
     from spa_mj.run.results import write_results
@@ -244,6 +249,9 @@ def _threaded_rows(jobs, assemblies, batch):
             later.append((i, rec))
         else:
             yield finish(i, rec)
+    if workers > 1 and len(later) > 1:
+        yield from _processes([jobs[i] for i, _ in later], workers)
+        return
     for i, rec in later:
         yield finish(i, rec)
 
