@@ -237,7 +237,7 @@ def _margin_cell(mg: dict | None, hi: float, unit: str = "") -> str:
     if mg.get("own_status"):
         return f"none: {mg['own_status']} at its own period ({mg['own_period'] * 1e6:g} µs)"
     if mg.get("all_pass"):
-        return f"≥ {hi:.3g} s (every period passed)"
+        return f"≥ {hi:.3g}{unit} (every period passed)"
     return "none passed" if mg.get("margin") is None else f"{mg['margin']:.3g}{unit}"
 
 

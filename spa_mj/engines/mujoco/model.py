@@ -151,7 +151,7 @@ def build_spec(plant, sim, n_act: int = 0, disturbance_on: str = "drive", *,
         The joint the ``disturbance`` actuator acts on.
     visuals : bool
         Keep the elements that only draw (for rendering); by default the
-        model is :func:`physics_text`, the same dynamics at a third of the cost.
+        model is :func:`physics_text`, the same dynamics at 40 % of the cost (RK4).
 
     Raises
     ------
